@@ -1,0 +1,142 @@
+"""The ``cnpc`` command: a thin shell over the public API.
+
+``cnpc run [SCENARIO.toml] [--set key.path=value ...] [--out DIR]`` runs one
+scenario and writes a results folder; ``cnpc show DIR`` prints its metrics.
+Problems a user can fix are printed as one line, ``error: ...``, with exit
+status 2 and no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from cnpc.errors import CnpcError
+
+EXIT_USAGE = 2
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="cnpc", description="Cognitive neural predictive control of a differential-drive robot."
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    run = sub.add_parser("run", help="run a scenario and write metrics, trajectory and plots")
+    run.add_argument("scenario", nargs="?", help="scenario TOML file (default: the thesis lemniscate case)")
+    run.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY.PATH=VALUE",
+        help="override a scenario key, e.g. --set robot.mass=0.7 (repeatable)",
+    )
+    run.add_argument("--out", metavar="DIR", help="results folder (default: results/<scenario name>)")
+    show = sub.add_parser("show", help="print the metrics of a results folder")
+    show.add_argument("directory", metavar="DIR")
+    return parser
+
+
+def _fmt(value: Any) -> str:
+    if value is None:
+        return "–"
+    if isinstance(value, float):
+        return f"{value:.3e}" if value != 0 and (abs(value) < 1e-2 or abs(value) >= 1e4) else f"{value:.4g}"
+    return str(value)
+
+
+def metrics_table(metrics: dict[str, Any], title: str = "metrics") -> Table:
+    """The metrics of a run as a rich table: errors by component, then peaks and totals."""
+    table = Table(title=title, title_justify="left")
+    table.add_column("metric")
+    for column in ("x", "y", "θ", "position"):
+        table.add_column(column, justify="right")
+    for key in ("mse", "mse_all", "mse_steady", "max_abs_error"):
+        row = metrics[key]
+        table.add_row(key, _fmt(row["x"]), _fmt(row["y"]), _fmt(row["theta"]), _fmt(row.get("position")))
+    table.add_section()
+    peak = metrics["peak"]
+    units = {"torque_right": "N m", "torque_left": "N m", "linear_speed": "m/s", "angular_speed": "rad/s"}
+    for name, unit in units.items():
+        table.add_row(f"peak {name} ({unit})", _fmt(peak[name]), "", "", "")
+    for name in ("path_length", "control_energy", "torque_smoothness", "saturated_fraction"):
+        table.add_row(name, _fmt(metrics[name]), "", "", "")
+    obstacles = metrics["obstacles"]
+    table.add_row(
+        "collisions / min clearance (m)", _fmt(obstacles["collisions"]), _fmt(obstacles["min_clearance"]), "", ""
+    )
+    compute = metrics["compute"]
+    table.add_row(
+        "controller step ms (median, p95)", _fmt(compute["step_ms_median"]), _fmt(compute["step_ms_p95"]), "", ""
+    )
+    return table
+
+
+def corners_table(metrics: dict[str, Any]) -> Table | None:
+    """The largest errors in the 2 s after each corner of the reference, or None without corners."""
+    if not metrics.get("corners"):
+        return None
+    table = Table(title="corners (largest error in the 2 s after each)", title_justify="left")
+    for column in ("t (s)", "position (m)", "θ (rad)"):
+        table.add_column(column, justify="right")
+    for corner in metrics["corners"]:
+        table.add_row(f"{corner['t']:g}", _fmt(corner["position_error_max"]), _fmt(corner["theta_error_max"]))
+    return table
+
+
+def _print_metrics(console: Console, metrics: dict[str, Any], title: str) -> None:
+    console.print(metrics_table(metrics, title))
+    corners = corners_table(metrics)
+    if corners is not None:
+        console.print(corners)
+
+
+def _run(args: argparse.Namespace, console: Console) -> None:
+    from cnpc.output import check_target
+    from cnpc.pipeline import run
+    from cnpc.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario, args.overrides)
+    out = Path(args.out) if args.out else Path("results") / scenario.name
+    check_target(out)  # before the run, not after it
+    samples = scenario.reference().samples
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    with Progress(*columns, console=console, transient=True) as progress:
+        task = progress.add_task(f"{scenario.name}: simulating", total=samples)
+        result = run(scenario, progress=lambda done: progress.update(task, completed=done))
+        progress.update(task, description=f"{scenario.name}: writing results")
+        result.save(out)
+    _print_metrics(console, result.metrics, f"{scenario.name} ({scenario.controller.kind})")
+    console.print(f"results in {out}/")
+
+
+def _show(args: argparse.Namespace, console: Console) -> None:
+    from cnpc.output import load_metrics
+
+    _print_metrics(console, load_metrics(args.directory), str(args.directory))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``cnpc`` console script; returns the exit status."""
+    args = _parser().parse_args(argv)
+    console = Console()
+    errors = Console(stderr=True)
+    try:
+        {"run": _run, "show": _show}[args.command](args, console)
+    except CnpcError as exc:
+        errors.print(f"error: {exc}", markup=False, highlight=False, soft_wrap=True)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        errors.print("interrupted", markup=False)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

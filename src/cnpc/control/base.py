@@ -1,0 +1,80 @@
+"""The controller contract and the pieces every methodology shares.
+
+A controller is built once from its settings, the robot's parameters and the
+sample time, then driven by the closed loop (`cnpc.simulate`) as::
+
+    state = controller.reset(reference, initial_pose)
+    for k in range(K):
+        state, torques, info = controller.step(state, measured_pose, k)
+
+``torques`` is ``[τ_R, τ_L]`` in N m, held over the next sample; ``info`` is a
+flat mapping of floats for the record and the plots (commanded speeds, tuned
+gains, predicted poses, cost).  All of a controller's memory is in ``state``,
+so a run can be repeated, saved or vectorised; the controller object itself is
+never mutated by `step`.
+
+DESIGN.md writes ``reset(scenario, reference)``: here the scenario's parts a
+controller needs (its settings, the robot, Ts) are given to its constructor,
+so that controllers do not depend on the scenario schema.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from cnpc.geometry import wrap_angle
+from cnpc.trajectory import Reference
+
+if TYPE_CHECKING:
+    from cnpc.robot import RobotParams
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """What the closed loop needs of a controller (see the module docstring)."""
+
+    name: str
+
+    def reset(self, reference: Reference, initial_pose: np.ndarray) -> Any:
+        """Start a run on ``reference`` from ``initial_pose``; return the controller state."""
+        ...
+
+    def step(self, state: Any, pose: np.ndarray, k: int) -> tuple[Any, np.ndarray, dict[str, float]]:
+        """One sample: the measured pose q(k) in, torques ``[τ_R, τ_L]`` for [t_k, t_k+1) out."""
+        ...
+
+
+def robot_frame_error(reference_pose: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """The configuration error in the robot's frame (3.37, 5.14).
+
+    ``[e_x, e_y, e_θ] = R(θ) (q_r − q)`` with ``R(θ) = [[cos θ, sin θ, 0],
+    [−sin θ, cos θ, 0], [0, 0, 1]]``; e_θ is wrapped to (−π, π].
+
+    Parameters
+    ----------
+    reference_pose, pose : array_like, shape (..., 3)
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 3)
+
+    Examples
+    --------
+    >>> robot_frame_error([1.0, 1.0, 0.0], [0.0, 0.0, np.pi / 2]).round(12).tolist()
+    [1.0, -1.0, -1.570796326795]
+    """
+    qr = np.asarray(reference_pose, dtype=float)
+    q = np.asarray(pose, dtype=float)
+    d = qr - q
+    c, s = np.cos(q[..., 2]), np.sin(q[..., 2])
+    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1], wrap_angle(d[..., 2])], axis=-1)
+
+
+def build_controller(settings: Any, robot: RobotParams, sample_time: float) -> Controller:
+    """The controller that ``settings`` (a scenario's ``[controller]`` table) describes."""
+    from cnpc.control.kanayama import KanayamaController
+
+    builders = {"kanayama": KanayamaController}
+    return builders[settings.kind](settings, robot, sample_time)

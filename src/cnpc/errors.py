@@ -1,0 +1,28 @@
+"""The exceptions cnpc raises for problems a user can fix.
+
+Every one of them carries a single-line message that names the problem; the
+CLI prints it as ``error: <message>`` and exits with status 2, without a
+traceback.
+"""
+
+from __future__ import annotations
+
+
+class CnpcError(Exception):
+    """Base class of the errors a user can act on (bad input, bad files)."""
+
+
+class ScenarioError(CnpcError, ValueError):
+    """A scenario file, dictionary or ``--set`` override is invalid."""
+
+
+class TrajectoryError(CnpcError, ValueError):
+    """A reference trajectory cannot be built from the given parameters."""
+
+
+class PlantError(CnpcError, ValueError):
+    """The plant was given an input it cannot integrate (e.g. a NaN torque)."""
+
+
+class OutputError(CnpcError, OSError):
+    """A results folder cannot be written or read."""

@@ -1,0 +1,143 @@
+"""Figures of merit of a run, as the thesis's tables report them, and more.
+
+Errors are world-frame, per component: ``e(k) = q_r(k) − q(k)``, the θ error
+wrapped to (−π, π].  ``mse`` averages e² over k = 1 … K−1: the error at k = 0
+is the initial offset, which no controller can change, and the thesis's tables
+leave it out (DESIGN.md, *Conventions*).  ``mse_all`` includes k = 0;
+``mse_steady`` keeps t ≥ 10 s, so start-up and tracking can be told apart.
+Maxima of the errors are over k ≥ 1 as well.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from cnpc.geometry import box, footprint, polygon_distance, polygons_overlap, wrap_angle
+
+if TYPE_CHECKING:
+    from cnpc.robot import RobotParams
+    from cnpc.scenario import Obstacle
+    from cnpc.simulate import RunResult
+
+STEADY_AFTER_S = 10.0
+CORNER_WINDOW_S = 2.0
+
+
+def world_errors(reference_pose: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """``q_r − q`` per sample, shape (K, 3), θ error wrapped to (−π, π]."""
+    e = np.asarray(reference_pose, dtype=float) - np.asarray(pose, dtype=float)
+    e[:, 2] = wrap_angle(e[:, 2])
+    return e
+
+
+def mse(errors: np.ndarray) -> dict[str, float | None]:
+    """Mean square of each column of ``errors`` (K, 3) as ``{"x", "y", "theta"}``; None when empty."""
+    if errors.shape[0] == 0:
+        return {"x": None, "y": None, "theta": None}
+    m = np.mean(errors**2, axis=0)
+    return {"x": float(m[0]), "y": float(m[1]), "theta": float(m[2])}
+
+
+def corner_samples(reference_pose: np.ndarray, tolerance: float = 1e-9) -> np.ndarray:
+    """Samples at which the reference heading jumps (the corners of a polyline)."""
+    return np.flatnonzero(np.abs(np.diff(reference_pose[:, 2])) > tolerance) + 1
+
+
+def obstacle_metrics(
+    pose: np.ndarray, robot: RobotParams, obstacles: tuple[Obstacle, ...]
+) -> dict[str, int | float | None]:
+    """Collisions (samples where the footprint overlaps an obstacle) and the minimum clearance, m.
+
+    The footprint is the robot's real, rotated rectangle; obstacles are their
+    real boxes (not grown).  Clearance is None without obstacles.
+    """
+    if not obstacles:
+        return {"collisions": 0, "min_clearance": None}
+    boxes = [box(o.center, o.size) for o in obstacles]
+    collisions, clearance = 0, math.inf
+    for q in pose:
+        fp = footprint(q, robot.length, robot.width)
+        hit = False
+        for b in boxes:
+            if polygons_overlap(fp, b):
+                hit = True
+                clearance = 0.0
+            else:
+                clearance = min(clearance, polygon_distance(fp, b))
+        collisions += hit
+    return {"collisions": collisions, "min_clearance": float(clearance)}
+
+
+def _percentile_ms(seconds: np.ndarray, q: float) -> float:
+    return float(np.percentile(seconds, q) * 1e3)
+
+
+def compute_metrics(result: RunResult) -> dict[str, Any]:
+    """All metrics of a run as a JSON-ready dictionary.
+
+    Keys: ``samples``, ``sample_time``, ``controller``, ``mse``, ``mse_all``,
+    ``mse_steady`` (each ``{"x", "y", "theta"}``), ``max_abs_error``
+    (``x, y, theta, position``), ``peak`` (``torque_right, torque_left,
+    linear_speed, angular_speed, wheel_speed``), ``obstacles``
+    (``collisions, min_clearance``), ``path_length`` and ``reference_length``
+    (m), ``control_energy`` (Σ τ_R² + τ_L², N² m²), ``torque_smoothness``
+    (Σ ‖τ(k) − τ(k−1)‖², N² m²), ``saturated_fraction`` (samples with a wheel
+    at max_torque), ``corners`` (for references with heading jumps: the
+    largest errors in the 2 s after each corner) and ``compute``
+    (``step_ms_median, step_ms_p95, step_ms_max``).
+    """
+    ref = result.reference
+    e = world_errors(ref.pose, result.pose)
+    after0 = e[1:]
+    position = np.hypot(after0[:, 0], after0[:, 1])
+    steady = e[ref.t >= STEADY_AFTER_S]
+    tau = result.torques
+    limit = result.robot.max_torque
+    window = max(1, math.ceil(CORNER_WINDOW_S / ref.sample_time))
+    corners = []
+    for k in corner_samples(ref.pose):
+        seg = e[k : k + window]
+        corners.append(
+            {
+                "sample": int(k),
+                "t": float(ref.t[k]),
+                "position_error_max": float(np.max(np.hypot(seg[:, 0], seg[:, 1]))),
+                "theta_error_max": float(np.max(np.abs(seg[:, 2]))),
+            }
+        )
+    return {
+        "samples": int(ref.samples),
+        "sample_time": float(ref.sample_time),
+        "controller": result.controller,
+        "mse": mse(after0),
+        "mse_all": mse(e),
+        "mse_steady": mse(steady),
+        "max_abs_error": {
+            "x": float(np.max(np.abs(after0[:, 0]))),
+            "y": float(np.max(np.abs(after0[:, 1]))),
+            "theta": float(np.max(np.abs(after0[:, 2]))),
+            "position": float(np.max(position)),
+        },
+        "peak": {
+            "torque_right": float(np.max(np.abs(tau[:, 0]))),
+            "torque_left": float(np.max(np.abs(tau[:, 1]))),
+            "linear_speed": float(np.max(np.abs(result.speeds[:, 0]))),
+            "angular_speed": float(np.max(np.abs(result.speeds[:, 1]))),
+            "wheel_speed": float(np.max(np.abs(result.wheel_speeds))),
+        },
+        "obstacles": obstacle_metrics(result.pose, result.robot, result.obstacles),
+        "path_length": float(np.sum(np.hypot(*np.diff(result.pose[:, :2], axis=0).T))),
+        "reference_length": ref.length(),
+        "control_energy": float(np.sum(tau**2)),
+        "torque_smoothness": float(np.sum(np.diff(tau, axis=0) ** 2)),
+        "saturated_fraction": float(np.mean(np.any(np.abs(tau) >= limit * (1 - 1e-9), axis=1))),
+        "corners": corners,
+        "compute": {
+            "step_ms_median": _percentile_ms(result.step_seconds, 50),
+            "step_ms_p95": _percentile_ms(result.step_seconds, 95),
+            "step_ms_max": float(np.max(result.step_seconds) * 1e3),
+        },
+    }

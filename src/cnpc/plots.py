@@ -1,0 +1,130 @@
+"""Figures of a run; the only module that imports matplotlib.
+
+Each function draws on ``ax`` (or a new figure when ``ax`` is None) and returns
+the axes, so figures can be composed in notebooks.  `plot_run` draws the
+standard set that ``cnpc run`` writes to ``plots/``:
+
+- ``path.png``: the path against the reference, with the robot's footprint
+  every few samples and the obstacles;
+- ``errors.png``: x, y and θ errors over time (θ wrapped);
+- ``torques.png``: wheel torques with the ±max_torque limits;
+- ``speeds.png``: wheel speeds, linear and angular speed.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from matplotlib.figure import Figure
+from matplotlib.patches import Polygon, Rectangle
+
+from cnpc.geometry import footprint
+from cnpc.metrics import world_errors
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+
+    from cnpc.simulate import RunResult
+
+
+def _axes(ax: Axes | None, figsize: tuple[float, float] = (6.0, 4.0)) -> Axes:
+    if ax is None:
+        # A bare Figure, not pyplot: no global state, no backend to choose, works headless.
+        ax = Figure(figsize=figsize, layout="constrained").subplots()
+    return ax
+
+
+def plot_path(result: RunResult, ax: Axes | None = None, footprints: int = 12) -> Axes:
+    """The robot's path against the reference, footprints and obstacles (x–y plane, m)."""
+    ax = _axes(ax, (6.0, 6.0))
+    ref = result.reference
+    for obstacle in result.obstacles:
+        (cx, cy), (lx, wy) = obstacle.center, obstacle.size
+        ax.add_patch(Rectangle((cx - lx / 2, cy - wy / 2), lx, wy, color="tab:red", alpha=0.4, label=None))
+    ax.plot(ref.pose[:, 0], ref.pose[:, 1], "--", color="tab:gray", label="reference")
+    ax.plot(result.pose[:, 0], result.pose[:, 1], color="tab:blue", label=f"robot ({result.controller})")
+    every = max(1, result.pose.shape[0] // max(footprints, 1))
+    for q in result.pose[::every]:
+        fp = footprint(q, result.robot.length, result.robot.width)
+        ax.add_patch(Polygon(fp, closed=True, fill=False, edgecolor="tab:blue", alpha=0.5, linewidth=0.8))
+    ax.plot(*result.pose[0, :2], "o", color="tab:green", label="start")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"{ref.name}: path")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    return ax
+
+
+def plot_errors(result: RunResult, ax: Axes | None = None) -> Axes:
+    """World-frame errors x_r − x, y_r − y (m) and wrapped θ_r − θ (rad) against time."""
+    ax = _axes(ax)
+    e = world_errors(result.reference.pose, result.pose)
+    for i, label in enumerate(("x error (m)", "y error (m)", "θ error (rad)")):
+        ax.plot(result.t, e[:, i], label=label)
+    ax.axhline(0.0, color="black", linewidth=0.5)
+    ax.set_xlabel("t (s)")
+    ax.set_title(f"{result.reference.name}: tracking errors")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize="small")
+    return ax
+
+
+def plot_torques(result: RunResult, ax: Axes | None = None) -> Axes:
+    """Wheel torques τ_R, τ_L (N m) as held over each sample, with the limits."""
+    ax = _axes(ax)
+    ax.step(result.t, result.torques[:, 0], where="post", label="τ_R (right)")
+    ax.step(result.t, result.torques[:, 1], where="post", label="τ_L (left)")
+    limit = result.robot.max_torque
+    for sign in (1, -1):
+        ax.axhline(sign * limit, color="tab:red", linestyle=":", linewidth=1)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("torque (N m)")
+    ax.set_title(f"{result.reference.name}: wheel torques")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize="small")
+    return ax
+
+
+def plot_speeds(result: RunResult, axes: tuple[Axes, Axes] | None = None) -> tuple[Axes, Axes]:
+    """Wheel and linear speeds (m/s) on one axes, angular speed (rad/s) on the other."""
+    if axes is None:
+        axes = Figure(figsize=(6.0, 5.0), layout="constrained").subplots(2, 1, sharex=True)
+    top, bottom = axes
+    wheels = result.wheel_speeds
+    top.plot(result.t, wheels[:, 0], label="v_R (right wheel)")
+    top.plot(result.t, wheels[:, 1], label="v_L (left wheel)")
+    top.plot(result.t, result.speeds[:, 0], label="v (linear)", color="black", linewidth=1)
+    top.plot(result.t, result.reference.v, "--", color="tab:gray", label="v_r")
+    if result.robot.limit_wheel_speed:
+        for sign in (1, -1):
+            top.axhline(sign * result.robot.max_speed, color="tab:red", linestyle=":", linewidth=1)
+    top.set_ylabel("speed (m/s)")
+    top.set_title(f"{result.reference.name}: speeds")
+    top.grid(True, alpha=0.3)
+    top.legend(fontsize="small")
+    bottom.plot(result.t, result.speeds[:, 1], label="ω (angular)")
+    bottom.plot(result.t, result.reference.w, "--", color="tab:gray", label="w_r")
+    bottom.set_xlabel("t (s)")
+    bottom.set_ylabel("angular speed (rad/s)")
+    bottom.grid(True, alpha=0.3)
+    bottom.legend(fontsize="small")
+    return top, bottom
+
+
+def plot_run(result: RunResult, directory: str | Path | None = None) -> dict[str, Figure]:
+    """The standard figures of a run, by name; saved as ``<name>.png`` in ``directory`` if given."""
+    figures = {
+        "path": plot_path(result).figure,
+        "errors": plot_errors(result).figure,
+        "torques": plot_torques(result).figure,
+        "speeds": plot_speeds(result)[0].figure,
+    }
+    if directory is not None:
+        out = Path(directory)
+        out.mkdir(parents=True, exist_ok=True)
+        for name, fig in figures.items():
+            fig.savefig(out / f"{name}.png", dpi=110)
+    return figures

@@ -1,0 +1,376 @@
+"""The differential-drive plant of chapter 3: kinematics, dynamics, disturbance.
+
+State and units
+---------------
+The plant state is a ``(5,)`` array ``[x, y, θ, v, ω]``: the pose of the
+axle's midpoint *c* in the world frame (m, m, rad) and the body speeds (m/s,
+rad/s).  Torques are ``(2,)`` arrays ``[τ_R, τ_L]`` in N m, right wheel first
+(DESIGN.md, *Conventions*), held constant over one sample.
+
+Equations
+---------
+Kinematics (3.8–3.10, 3.23–3.26)::
+
+    ẋ = v cos θ,   ẏ = v sin θ,   θ̇ = ω
+
+Wheel speeds (3.6, 3.7), with ω counter-clockwise positive::
+
+    v = (v_R + v_L) / 2,   ω = (v_R − v_L) / L
+
+Dynamics (3.44–3.63), with the body torques of (3.48)::
+
+    τ_I = (τ_R + τ_L) / r,   τ_a = (L / 2r)(τ_R − τ_L)
+    v̇ = τ_I / M + τ_d(t),    ω̇ = τ_a / I + τ_d(t),    τ_d(t) = A sin(f t)
+
+The thesis writes ω = (v_L − v_R)/L and τ_a = (L/2r)(τ_L − τ_R): the same
+robot with its wheel labels mirrored.  We use the physical convention, in which
+a larger right-wheel torque turns the robot to the left (counter-clockwise).
+
+Because the velocity of *c* is always along the heading, the nonholonomic
+constraint (3.27) ``−ẋ sin θ + ẏ cos θ = 0`` holds by construction.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from pydantic import Field
+
+from cnpc._jax import jax, jnp
+from cnpc.errors import PlantError
+from cnpc.settings import Settings
+
+Integrator = Literal["rk4", "euler"]
+
+
+class RobotParams(Settings):
+    """Physical parameters of the robot (Table 7.1, Boe-Bot defaults).
+
+    Attributes
+    ----------
+    mass : float
+        M, kg (Table 7.1: 0.65).
+    inertia : float
+        I about the vertical axis through *c*, kg m² (Table 7.1: 0.36, kept as
+        printed although a robot this size has about 1e-3; DESIGN.md decision 6).
+    wheel_base : float
+        L, distance between the wheels, m (0.105).
+    wheel_radius : float
+        r, m (0.033, including the o-ring).
+    length, width : float
+        Footprint of the cart along and across its heading, m (0.12 × 0.14 as
+        §6.3.1 uses them), centred on *c*; used for collisions and plots.
+    max_torque : float
+        Saturation of each wheel's torque, N m (0.236).
+    max_speed : float
+        Top speed of each wheel, m/s (0.165: 48 RPM of the Boe-Bot servos).
+    limit_wheel_speed : bool
+        Saturate each wheel's speed at ``max_speed`` as the real servos do.
+        Off by default, as in the thesis's simulations.
+    """
+
+    mass: float = Field(0.65, gt=0, description="robot mass M, kg")
+    inertia: float = Field(0.36, gt=0, description="moment of inertia I, kg m^2")
+    wheel_base: float = Field(0.105, gt=0, description="distance between the wheels L, m")
+    wheel_radius: float = Field(0.033, gt=0, description="wheel radius r, m")
+    length: float = Field(0.12, gt=0, description="footprint length along the heading, m")
+    width: float = Field(0.14, gt=0, description="footprint width across the heading, m")
+    max_torque: float = Field(0.236, gt=0, description="torque limit of each wheel, N m")
+    max_speed: float = Field(0.165, gt=0, description="speed limit of each wheel, m/s")
+    limit_wheel_speed: bool = Field(False, description="saturate wheel speeds at max_speed")
+
+
+class Disturbance(Settings):
+    """The bounded disturbance τ_d(t) = amplitude · sin(frequency · t) of §5.4.1.
+
+    It is added to both accelerations (3.62, 3.63).  ``amplitude = 0`` turns
+    it off.
+
+    Attributes
+    ----------
+    amplitude : float
+        A, in the units of an acceleration (m/s² and rad/s²); 0.01.
+    frequency : float
+        f, rad/s; 2.0.
+    """
+
+    amplitude: float = Field(0.01, ge=0, description="amplitude A of A sin(f t)")
+    frequency: float = Field(2.0, description="angular frequency f of A sin(f t), rad/s")
+
+    def __call__(self, t: float | np.ndarray) -> np.ndarray:
+        """τ_d at time(s) ``t`` (s)."""
+        return self.amplitude * np.sin(self.frequency * np.asarray(t, dtype=float))
+
+
+def wheel_speeds(speeds: np.ndarray, wheel_base: float) -> np.ndarray:
+    """Wheel speeds ``[v_R, v_L]`` (m/s) from body speeds ``[..., v, ω]`` (3.6, 3.7).
+
+    Parameters
+    ----------
+    speeds : array_like, shape (..., 2)
+        Linear speed v (m/s) and angular speed ω (rad/s).
+    wheel_base : float
+        L, m.
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 2)
+
+    Examples
+    --------
+    >>> wheel_speeds(np.array([0.1, 1.0]), 0.1)
+    array([0.15, 0.05])
+    """
+    s = np.asarray(speeds, dtype=float)
+    half = 0.5 * wheel_base * s[..., 1]
+    return np.stack([s[..., 0] + half, s[..., 0] - half], axis=-1)
+
+
+def body_speeds(wheels: np.ndarray, wheel_base: float) -> np.ndarray:
+    """Body speeds ``[v, ω]`` from wheel speeds ``[v_R, v_L]`` (3.6, 3.7); inverse of `wheel_speeds`."""
+    w = np.asarray(wheels, dtype=float)
+    return np.stack([0.5 * (w[..., 0] + w[..., 1]), (w[..., 0] - w[..., 1]) / wheel_base], axis=-1)
+
+
+def body_torques(torques: np.ndarray, robot: RobotParams) -> np.ndarray:
+    """Linear and angular torques ``[τ_I, τ_a]`` from ``[τ_R, τ_L]`` (3.48).
+
+    ``τ_I = (τ_R + τ_L)/r`` (N) and ``τ_a = (L/2r)(τ_R − τ_L)`` (N m), the
+    latter with our counter-clockwise sign (see the module docstring).
+    """
+    t = np.asarray(torques, dtype=float)
+    r, half_l = robot.wheel_radius, 0.5 * robot.wheel_base
+    return np.stack([(t[..., 0] + t[..., 1]) / r, half_l / r * (t[..., 0] - t[..., 1])], axis=-1)
+
+
+def wheel_torques(body: np.ndarray, robot: RobotParams) -> np.ndarray:
+    """Wheel torques ``[τ_R, τ_L]`` from ``[τ_I, τ_a]``; the inverse of `body_torques`."""
+    b = np.asarray(body, dtype=float)
+    r, half_l = robot.wheel_radius, 0.5 * robot.wheel_base
+    common = 0.5 * r * b[..., 0]
+    differential = 0.5 * r / half_l * b[..., 1]
+    return np.stack([common + differential, common - differential], axis=-1)
+
+
+def state_derivative(
+    state: jnp.ndarray, torques: jnp.ndarray, t: float, robot: RobotParams, disturbance: Disturbance
+) -> jnp.ndarray:
+    """Time derivative of the plant state (3.8–3.10 with 3.62, 3.63).
+
+    Parameters
+    ----------
+    state : array, shape (5,)
+        ``[x, y, θ, v, ω]``.
+    torques : array, shape (2,)
+        ``[τ_R, τ_L]``, N m.
+    t : float
+        Time, s (the disturbance depends on it).
+    robot, disturbance
+        Parameters.
+
+    Returns
+    -------
+    array, shape (5,)
+        ``[ẋ, ẏ, θ̇, v̇, ω̇]``.
+    """
+    _, _, theta, v, w = state
+    r, half_l = robot.wheel_radius, 0.5 * robot.wheel_base
+    tau_i = (torques[0] + torques[1]) / r
+    tau_a = half_l / r * (torques[0] - torques[1])
+    d = disturbance.amplitude * jnp.sin(disturbance.frequency * t)
+    return jnp.stack([v * jnp.cos(theta), v * jnp.sin(theta), w, tau_i / robot.mass + d, tau_a / robot.inertia + d])
+
+
+def _saturate_wheels(state: jnp.ndarray, robot: RobotParams) -> jnp.ndarray:
+    """Clip each wheel's speed to ±max_speed (the servo limit), keeping the pose."""
+    half = 0.5 * robot.wheel_base * state[4]
+    v_r = jnp.clip(state[3] + half, -robot.max_speed, robot.max_speed)
+    v_l = jnp.clip(state[3] - half, -robot.max_speed, robot.max_speed)
+    return state.at[3].set(0.5 * (v_r + v_l)).at[4].set((v_r - v_l) / robot.wheel_base)
+
+
+def make_step(
+    robot: RobotParams,
+    disturbance: Disturbance,
+    sample_time: float,
+    integrator: Integrator = "rk4",
+    substeps: int = 20,
+) -> Callable[[jnp.ndarray, jnp.ndarray, float], jnp.ndarray]:
+    """Build the pure one-sample plant map ``(state, torques, t) -> state``.
+
+    The torques are held over ``[t, t + sample_time)`` (zero-order hold).
+
+    Parameters
+    ----------
+    robot, disturbance
+        Parameters of the plant.
+    sample_time : float
+        Ts, s (0.5 in the thesis).
+    integrator : {"rk4", "euler"}
+        ``"rk4"``: classical Runge–Kutta sub-steps.  ``"euler"``: the thesis's
+        form (3.20–3.22), speeds first, then the heading, then the position
+        with the new heading and speed (semi-implicit Euler); with
+        ``substeps = 1`` this is the thesis's simulation exactly.
+    substeps : int
+        Integration steps per sample.
+
+    Returns
+    -------
+    callable
+        A jit-compiled JAX function, pure and differentiable.
+
+    Notes
+    -----
+    With ``robot.limit_wheel_speed`` the wheel speeds are clipped to
+    ±max_speed after every sub-step, a projection that models the servo's
+    speed limit to within one sub-step.
+    """
+    h = sample_time / substeps
+
+    def rk4(state: jnp.ndarray, torques: jnp.ndarray, t: float) -> jnp.ndarray:
+        k1 = state_derivative(state, torques, t, robot, disturbance)
+        k2 = state_derivative(state + 0.5 * h * k1, torques, t + 0.5 * h, robot, disturbance)
+        k3 = state_derivative(state + 0.5 * h * k2, torques, t + 0.5 * h, robot, disturbance)
+        k4 = state_derivative(state + h * k3, torques, t + h, robot, disturbance)
+        return state + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+    def euler(state: jnp.ndarray, torques: jnp.ndarray, t: float) -> jnp.ndarray:
+        rate = state_derivative(state, torques, t, robot, disturbance)
+        v = state[3] + h * rate[3]
+        w = state[4] + h * rate[4]
+        theta = state[2] + h * w
+        return jnp.stack([state[0] + h * v * jnp.cos(theta), state[1] + h * v * jnp.sin(theta), theta, v, w])
+
+    substep = rk4 if integrator == "rk4" else euler
+
+    def step(state: jnp.ndarray, torques: jnp.ndarray, t: float) -> jnp.ndarray:
+        def body(i: int, s: jnp.ndarray) -> jnp.ndarray:
+            s = substep(s, torques, t + i * h)
+            return _saturate_wheels(s, robot) if robot.limit_wheel_speed else s
+
+        return jax.lax.fori_loop(0, substeps, body, jnp.asarray(state, dtype=jnp.float64))
+
+    return jax.jit(step)
+
+
+@dataclass(frozen=True)
+class Plant:
+    """The simulated robot: `make_step` with the settings kept beside it.
+
+    Parameters
+    ----------
+    robot : RobotParams
+    disturbance : Disturbance
+    sample_time : float
+        Ts, s.
+    integrator : {"rk4", "euler"}
+    substeps : int
+
+    Examples
+    --------
+    >>> plant = Plant(RobotParams(), Disturbance(amplitude=0.0), 0.5)
+    >>> s = plant.step(plant.initial_state([0.0, 0.0, 0.0]), [0.001, 0.001], 0.0)
+    >>> round(float(s[3]), 4)   # v = Ts (τ_R + τ_L) / (r M)
+    0.0466
+    """
+
+    robot: RobotParams
+    disturbance: Disturbance
+    sample_time: float
+    integrator: Integrator = "rk4"
+    substeps: int = 20
+    _step: Callable = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not self.sample_time > 0 or not np.isfinite(self.sample_time):
+            raise PlantError(f"sample_time must be a positive finite number, got {self.sample_time}")
+        if self.substeps < 1:
+            raise PlantError(f"substeps must be at least 1, got {self.substeps}")
+        if self.integrator not in ("rk4", "euler"):
+            raise PlantError(f"integrator must be 'rk4' or 'euler', got {self.integrator!r}")
+        step = make_step(self.robot, self.disturbance, self.sample_time, self.integrator, self.substeps)
+        object.__setattr__(self, "_step", step)
+
+    @staticmethod
+    def initial_state(pose: np.ndarray, speeds: np.ndarray = (0.0, 0.0)) -> np.ndarray:
+        """The ``(5,)`` state of a robot at ``pose`` moving with body ``speeds`` (at rest by default)."""
+        return np.concatenate([np.asarray(pose, dtype=float), np.asarray(speeds, dtype=float)])
+
+    def step(self, state: np.ndarray, torques: np.ndarray, t: float) -> np.ndarray:
+        """Advance one sample: the state at ``t + Ts`` from the state at ``t``.
+
+        Raises
+        ------
+        PlantError
+            If a torque is NaN or infinite (the plant would silently carry it).
+        """
+        tau = np.asarray(torques, dtype=float)
+        if tau.shape != (2,):
+            raise PlantError(f"torques must have shape (2,) = [right, left], got {tau.shape}")
+        if not np.all(np.isfinite(tau)):
+            raise PlantError(f"torques must be finite, got [{tau[0]}, {tau[1]}] at t = {t:g} s")
+        return np.asarray(self._step(state, tau, t))
+
+    @property
+    def jax_step(self) -> Callable[[jnp.ndarray, jnp.ndarray, float], jnp.ndarray]:
+        """The pure JAX map behind `step`, for jit, grad and vmap."""
+        return self._step
+
+
+def nonholonomic_residual(pose: np.ndarray, pose_rate: np.ndarray) -> np.ndarray:
+    """The constraint (3.27, 3.28): ``−ẋ sin θ + ẏ cos θ``, zero for rolling without slip.
+
+    Parameters
+    ----------
+    pose : array_like, shape (..., 3)
+    pose_rate : array_like, shape (..., 3)
+        ``[ẋ, ẏ, θ̇]``.
+    """
+    q = np.asarray(pose, dtype=float)
+    dq = np.asarray(pose_rate, dtype=float)
+    return -dq[..., 0] * np.sin(q[..., 2]) + dq[..., 1] * np.cos(q[..., 2])
+
+
+def controllability_matrix(theta: float, wheel_base: float) -> np.ndarray:
+    """The matrix ``{f, g, [f, g]}`` of (3.35), columns f, g and their Lie bracket (3.34).
+
+    The vector fields are those of the wheel-speed kinematics (3.31) in our
+    wheel order: f drives the right wheel and g the left one (the thesis's
+    f and g swapped, which changes the sign of the bracket, not the rank).
+    The determinant is ``1/L²`` whatever θ, so the kinematics are
+    controllable everywhere (accessibility rank condition).
+    """
+    c, s, inv_l = np.cos(theta), np.sin(theta), 1.0 / wheel_base
+    f = np.array([0.5 * c, 0.5 * s, inv_l])
+    g = np.array([0.5 * c, 0.5 * s, -inv_l])
+    # [f, g] = (∂g/∂q) f − (∂f/∂q) g; only θ enters f and g.
+    dg_dtheta = np.array([-0.5 * s, 0.5 * c, 0.0])
+    df_dtheta = dg_dtheta
+    bracket = dg_dtheta * f[2] - df_dtheta * g[2]
+    return np.column_stack([f, g, bracket])
+
+
+def is_controllable(theta: float, wheel_base: float) -> bool:
+    """True when ``rank{f, g, [f, g]} = 3`` (§3.3); always so for a finite wheel base."""
+    return bool(np.linalg.matrix_rank(controllability_matrix(theta, wheel_base)) == 3)
+
+
+def tracking_controllability_det(v_r: float, w_r: float) -> float:
+    """``|S|`` of (3.42) for the tracking error model linearised about the reference (3.41).
+
+    ``|S| = (1 + w_r⁴ + (w_r v_r)²)(w_r² + v_r²)``, which vanishes — the
+    linearised error model loses controllability — when the reference robot
+    stops (v_r = w_r = 0).  It equals ``det(S Sᵀ)`` of the controllability
+    matrix ``S = [B, AB, A²B]``; see `tracking_controllability_matrix`.
+    """
+    return (1.0 + w_r**4 + (w_r * v_r) ** 2) * (w_r**2 + v_r**2)
+
+
+def tracking_controllability_matrix(v_r: float, w_r: float) -> np.ndarray:
+    """``S = [B, AB, A²B]`` (3 × 6) of the linearised error model (3.41)."""
+    a = np.array([[0.0, w_r, 0.0], [-w_r, 0.0, v_r], [0.0, 0.0, 0.0]])
+    b = np.array([[1.0, 0.0], [0.0, 0.0], [0.0, 1.0]])
+    return np.hstack([b, a @ b, a @ a @ b])

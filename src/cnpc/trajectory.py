@@ -1,0 +1,264 @@
+"""Reference trajectories (§5.4): a virtual robot's sampled pose and speeds.
+
+A `Reference` holds, for samples k = 0 … K−1 at t = k Ts, the reference pose
+``q_r(k) = [x_r, y_r, θ_r]`` (θ_r unwrapped, so it is continuous), the
+reference speeds ``v_r`` (5.212) and ``w_r`` (5.213), and their rates
+``v̇_r``, ``ẇ_r`` (used by the acceleration law 5.215).
+
+Smooth curves (lemniscate 5.306–5.308, circle 5.309–5.311) are evaluated
+analytically from their first three time derivatives.  Polylines (the square,
+any list of waypoints) move at a constant path speed; their heading is that of
+the side being travelled, so it jumps at a corner, and their rates are the
+forward differences over a sample (the turn the reference makes in that
+sample).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cnpc.errors import TrajectoryError
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A sampled reference trajectory.
+
+    Attributes
+    ----------
+    t : numpy.ndarray, shape (K,)
+        Sample times k Ts, s.
+    pose : numpy.ndarray, shape (K, 3)
+        ``[x_r, y_r, θ_r]``, m, m, rad; θ_r unwrapped.
+    v : numpy.ndarray, shape (K,)
+        Reference linear speed v_r, m/s (5.212).
+    w : numpy.ndarray, shape (K,)
+        Reference angular speed w_r, rad/s (5.213), counter-clockwise positive.
+    dv, dw : numpy.ndarray, shape (K,)
+        Their rates, m/s² and rad/s².
+    sample_time : float
+        Ts, s.
+    name : str
+        What it is, for plots and tables.
+    """
+
+    t: np.ndarray
+    pose: np.ndarray
+    v: np.ndarray
+    w: np.ndarray
+    dv: np.ndarray
+    dw: np.ndarray
+    sample_time: float
+    name: str = "reference"
+
+    @property
+    def samples(self) -> int:
+        """K, the number of samples."""
+        return int(self.t.shape[0])
+
+    @property
+    def speeds(self) -> np.ndarray:
+        """``[v_r, w_r]`` per sample, shape (K, 2)."""
+        return np.column_stack([self.v, self.w])
+
+    def window(self, k: int, horizon: int) -> np.ndarray:
+        """Indices k, k+1, …, k+horizon, clamped to the last sample (the reference then stands still).
+
+        Examples
+        --------
+        >>> ref = circle(samples=4)
+        >>> ref.window(2, 3).tolist()
+        [2, 3, 3, 3]
+        """
+        return np.minimum(np.arange(k, k + horizon + 1), self.samples - 1)
+
+    def length(self) -> float:
+        """Length of the sampled path (sum of the chords between samples), m."""
+        return float(np.sum(np.hypot(*np.diff(self.pose[:, :2], axis=0).T)))
+
+
+def _times(samples: int, sample_time: float) -> np.ndarray:
+    if samples < 2:
+        raise TrajectoryError(f"a reference needs at least 2 samples, got {samples}")
+    if not sample_time > 0:
+        raise TrajectoryError(f"sample_time must be positive, got {sample_time}")
+    return np.arange(samples) * sample_time
+
+
+def _from_derivatives(
+    t: np.ndarray, d1: np.ndarray, d2: np.ndarray, d3: np.ndarray, position: np.ndarray, sample_time: float, name: str
+) -> Reference:
+    """Reference from a curve's position and its first three derivatives, each (K, 2).
+
+    v_r = |ṗ| (5.212); w_r = (ÿ ẋ − ẍ ẏ)/|ṗ|² (5.213); θ_r = atan2(ẏ, ẋ), the
+    half-angle form of (5.308) with the difference taken to its limit, unwrapped.
+    """
+    xd, yd = d1[:, 0], d1[:, 1]
+    xdd, ydd = d2[:, 0], d2[:, 1]
+    xddd, yddd = d3[:, 0], d3[:, 1]
+    speed_sq = xd**2 + yd**2
+    if np.any(speed_sq <= 1e-24):
+        raise TrajectoryError(f"the {name} stops (zero speed), so its heading is undefined")
+    v = np.sqrt(speed_sq)
+    cross = ydd * xd - xdd * yd
+    w = cross / speed_sq
+    dv = (xd * xdd + yd * ydd) / v
+    dw = ((yddd * xd - xddd * yd) * speed_sq - cross * 2.0 * (xd * xdd + yd * ydd)) / speed_sq**2
+    theta = np.unwrap(np.arctan2(yd, xd))
+    pose = np.column_stack([position, theta])
+    return Reference(t, pose, v, w, dv, dw, sample_time, name)
+
+
+def lemniscate(
+    samples: int = 100,
+    sample_time: float = 0.5,
+    center: tuple[float, float] = (0.75, 0.0),
+    amplitude: tuple[float, float] = (0.75, 1.0),
+    period: float = 50.0,
+) -> Reference:
+    """The lemniscate of case study 1 (5.306–5.308).
+
+    ``x_r = c_x + a_x sin(2πt/P)``, ``y_r = c_y + a_y sin(4πt/P)``; the thesis
+    has c = (0.75, 0), a = (0.75, 1), P = 50 s and 100 samples (50 s, §7.3.1).
+
+    Examples
+    --------
+    >>> ref = lemniscate()
+    >>> ref.samples, ref.pose[0, :2].tolist()
+    (100, [0.75, 0.0])
+    """
+    if not period > 0:
+        raise TrajectoryError(f"lemniscate period must be positive, got {period}")
+    t = _times(samples, sample_time)
+    om = 2.0 * np.pi / period
+    (cx, cy), (ax, ay) = center, amplitude
+    s1, c1, s2, c2 = np.sin(om * t), np.cos(om * t), np.sin(2 * om * t), np.cos(2 * om * t)
+    position = np.column_stack([cx + ax * s1, cy + ay * s2])
+    d1 = np.column_stack([ax * om * c1, 2 * ay * om * c2])
+    d2 = np.column_stack([-ax * om**2 * s1, -4 * ay * om**2 * s2])
+    d3 = np.column_stack([-ax * om**3 * c1, -8 * ay * om**3 * c2])
+    return _from_derivatives(t, d1, d2, d3, position, sample_time, "lemniscate")
+
+
+def circle(
+    samples: int = 130,
+    sample_time: float = 0.5,
+    center: tuple[float, float] = (0.0, 0.0),
+    radius: float = 1.0,
+    angular_rate: float = 0.1,
+) -> Reference:
+    """The circle of case study 2 (5.309–5.311).
+
+    ``x_r = c_x + R cos(Ωt)``, ``y_r = c_y + R sin(Ωt)``, ``θ_r = π/2 + Ωt``
+    for Ω > 0 (counter-clockwise; Ω < 0 runs clockwise).  The thesis has
+    R = 1 m, Ω = 0.1 rad/s and 130 samples (65 s, §7.3.2).
+    """
+    if not radius > 0:
+        raise TrajectoryError(f"circle radius must be positive, got {radius}")
+    if angular_rate == 0:
+        raise TrajectoryError("circle angular_rate must not be zero")
+    t = _times(samples, sample_time)
+    om, (cx, cy) = angular_rate, center
+    c, s = np.cos(om * t), np.sin(om * t)
+    position = np.column_stack([cx + radius * c, cy + radius * s])
+    d1 = radius * om * np.column_stack([-s, c])
+    d2 = radius * om**2 * np.column_stack([-c, -s])
+    d3 = radius * om**3 * np.column_stack([s, -c])
+    return _from_derivatives(t, d1, d2, d3, position, sample_time, "circle")
+
+
+def waypoints(
+    points: np.ndarray,
+    speed: float = 0.125,
+    sample_time: float = 0.5,
+    samples: int | None = None,
+    name: str = "waypoints",
+) -> Reference:
+    """A polyline through ``points`` travelled at constant path ``speed``.
+
+    Sample k lies at arc length ``s_k = min(k · speed · Ts, total)``; the
+    reference stops at the last point.  θ_r is the heading of the side that
+    sample k travels next (at a vertex, the outgoing side), unwrapped;
+    ``v_r = speed`` while moving and 0 once stopped; ``w_r(k)`` is the turn
+    from θ_r(k) to θ_r(k+1) over Ts.
+
+    Parameters
+    ----------
+    points : array_like, shape (P, 2)
+        At least two waypoints, m; consecutive points must differ.
+    speed : float
+        Path speed, m/s (0.125 as in §5.3.3).
+    sample_time : float
+        Ts, s.
+    samples : int, optional
+        K; by default just enough to reach the last point.
+    name : str
+        Label.
+
+    Examples
+    --------
+    >>> ref = waypoints([[0, 0], [1, 0]], speed=0.25, sample_time=0.5)
+    >>> ref.samples, ref.pose[-1].tolist()
+    (9, [1.0, 0.0, 0.0])
+    """
+    pts = np.asarray(points, dtype=float)
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise TrajectoryError(f"waypoints must be a list of [x, y] pairs, got shape {pts.shape}")
+    if pts.shape[0] < 2:
+        raise TrajectoryError(f"waypoints need at least 2 points, got {pts.shape[0]}")
+    if not np.all(np.isfinite(pts)):
+        raise TrajectoryError("waypoints must be finite numbers")
+    if not speed > 0:
+        raise TrajectoryError(f"waypoint speed must be positive, got {speed}")
+    seg = np.diff(pts, axis=0)
+    seg_len = np.hypot(seg[:, 0], seg[:, 1])
+    if np.any(seg_len <= 1e-12):
+        i = int(np.argmax(seg_len <= 1e-12))
+        raise TrajectoryError(f"waypoints {i} and {i + 1} coincide (a side of zero length)")
+    cum = np.concatenate([[0.0], np.cumsum(seg_len)])
+    total = float(cum[-1])
+    step = speed * sample_time
+    if samples is None:
+        steps = total / step
+        samples = int(np.ceil(steps - 1e-9)) + 1
+    t = _times(samples, sample_time)
+    s = np.minimum(np.arange(samples) * step, total)
+    # The side travelled next from s: at a vertex the outgoing side, at the end the last side.
+    side = np.clip(np.searchsorted(cum, s + 1e-12, side="right") - 1, 0, len(seg_len) - 1)
+    frac = (s - cum[side]) / seg_len[side]
+    position = pts[side] + frac[:, None] * seg[side]
+    theta = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))[side]
+    moving = s < total - 1e-12
+    v = np.where(moving, speed, 0.0)
+    w = np.append(np.diff(theta) / sample_time, 0.0)
+    dv = np.append(np.diff(v) / sample_time, 0.0)
+    dw = np.append(np.diff(w) / sample_time, 0.0)
+    return Reference(t, np.column_stack([position, theta]), v, w, dv, dw, sample_time, name)
+
+
+def square(
+    samples: int | None = None,
+    sample_time: float = 0.5,
+    origin: tuple[float, float] = (0.0, 0.0),
+    side: float = 1.0,
+    samples_per_side: int = 16,
+) -> Reference:
+    """The square of case study 3 (§5.3.3; DESIGN.md decision 1).
+
+    Corners ``o → o + (a, 0) → o + (a, a) → o + (0, a) → o``,
+    counter-clockwise, ``samples_per_side`` samples a side, so the path speed
+    is ``a / (samples_per_side · Ts)`` (0.125 m/s for the thesis's 1 m, 16
+    samples, 0.5 s) and there are ``4 · samples_per_side + 1`` samples (65).
+    """
+    if not side > 0:
+        raise TrajectoryError(f"square side must be positive, got {side}")
+    if samples_per_side < 1:
+        raise TrajectoryError(f"square samples_per_side must be at least 1, got {samples_per_side}")
+    ox, oy = origin
+    corners = np.array([[0, 0], [side, 0], [side, side], [0, side], [0, 0]], dtype=float) + [ox, oy]
+    speed = side / (samples_per_side * sample_time)
+    if samples is None:
+        samples = 4 * samples_per_side + 1
+    return waypoints(corners, speed, sample_time, samples, name="square")
