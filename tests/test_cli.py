@@ -1,0 +1,91 @@
+"""The ``cnpc`` command through a subprocess, as a user runs it; bad inputs included."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+EXAMPLES = Path(__file__).parents[1] / "examples"
+
+
+def cnpc(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "cnpc", *args], cwd=cwd, capture_output=True, text=True, timeout=300)
+
+
+def test_run_default_scenario_writes_results(tmp_path):
+    done = cnpc("run", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    out = tmp_path / "results" / "lemniscate"
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["samples"] == 100
+    assert len(list((out / "plots").glob("*.png"))) == 4
+    assert "results in" in done.stdout
+    shown = cnpc("show", str(out), cwd=tmp_path)
+    assert shown.returncode == 0 and "mse_steady" in shown.stdout
+
+
+def test_run_example_with_override_and_out(tmp_path):
+    done = cnpc("run", str(EXAMPLES / "square.toml"), "--set", "controller.kx=2.0", "--out", "sq", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert "kx = 2.0" in (tmp_path / "sq" / "scenario.toml").read_text()
+    assert "corners" in done.stdout
+
+
+BAD = [
+    (["--set", "robot.mass=-1"], "robot.mass: must be > 0"),
+    (["--set", "robot.inertia=nan"], "robot.inertia: must be a finite number"),
+    (["--set", "robot.wheel_radius=0"], "robot.wheel_radius"),
+    (["--set", "simulation.sample_time=-0.5"], "simulation.sample_time"),
+    (["--set", "robot.max_torque=0"], "robot.max_torque"),
+    (["--set", "simulation.initial_pose=[1, 2]"], "simulation.initial_pose"),
+    (["--set", "trajectory.kind=spiral"], "unknown kind 'spiral'"),
+    (["--set", "robot.colour=1"], "robot.colour: unknown key"),
+    (["--set", 'robot.mass="heavy"'], "robot.mass"),
+    (["--set", 'trajectory={kind="waypoints", points=[[0, 0]]}'], "trajectory.points"),
+    (["--set", "robot.mass"], "expected key.path=value"),
+    (["missing.toml"], "missing.toml: no such file"),
+]
+
+
+@pytest.mark.parametrize(("args", "message"), BAD, ids=[m for _, m in BAD])
+def test_bad_input_exits_2_with_one_line_and_no_output(tmp_path, args, message):
+    done = cnpc("run", *args, "--out", "out", cwd=tmp_path)
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], done.stderr
+    assert "Traceback" not in done.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_bad_files_exit_2(tmp_path):
+    (tmp_path / "broken.toml").write_text("[robot\nmass = 1\n")
+    (tmp_path / "typed.toml").write_text("[simulation]\nsamples = 'many'\n")
+    for name, message in (("broken.toml", "not valid TOML"), ("typed.toml", "simulation.samples")):
+        done = cnpc("run", name, cwd=tmp_path)
+        assert done.returncode == 2 and message in done.stderr and "Traceback" not in done.stderr
+    assert not (tmp_path / "results").exists()
+
+
+def test_out_never_overwrites_a_foreign_folder(tmp_path):
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("keep")
+    done = cnpc("run", "--out", "mine", cwd=tmp_path)
+    assert done.returncode == 2 and "not a cnpc results folder" in done.stderr
+    assert [p.name for p in (tmp_path / "mine").iterdir()] == ["notes.txt"]
+
+
+def test_show_refuses_what_is_not_a_results_folder(tmp_path):
+    done = cnpc("show", str(tmp_path), cwd=tmp_path)
+    assert done.returncode == 2 and "not a cnpc results folder" in done.stderr
+    (tmp_path / "metrics.json").write_text("{not json")
+    done = cnpc("show", str(tmp_path), cwd=tmp_path)
+    assert done.returncode == 2 and "cannot be read" in done.stderr
+
+
+def test_usage_errors_exit_2(tmp_path):
+    assert cnpc("fly", cwd=tmp_path).returncode == 2
+    assert cnpc(cwd=tmp_path).returncode == 2

@@ -1,0 +1,121 @@
+"""The closed loop, the run record, the thesis case studies, and the results folder."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import cnpc
+from cnpc.errors import OutputError
+from cnpc.output import load_metrics, write_atomically
+from cnpc.simulate import CSV_COLUMNS
+
+
+@pytest.fixture(scope="module")
+def results():
+    return {kind: cnpc.run({"trajectory": {"kind": kind}}) for kind in ("lemniscate", "circle", "square")}
+
+
+def test_record_has_one_row_per_sample(results):
+    r = results["lemniscate"]
+    assert r.pose.shape == (100, 3) and r.torques.shape == (100, 2) and r.speeds.shape == (100, 2)
+    np.testing.assert_allclose(r.pose[0], [0.75, -0.25, np.pi / 2])
+    np.testing.assert_allclose(r.speeds[0], 0.0)
+    assert set(r.info) >= {"v_command", "w_command"}
+    assert r.info["v_command"].shape == (100,)
+
+
+# Measured with the default Kanayama gains (kx 1.5, ky 25, kθ 8); bounds leave ~30 % headroom,
+# so a regression of the baseline fails here.  DESIGN.md's tuned Kanayama reference is beside each.
+EXPECTED_MSE = {
+    "lemniscate": (2.0e-4, 7.5e-4, 3.2e-3),  # measured 1.5e-4, 5.5e-4, 2.4e-3 (DESIGN: 2.2e-4, 6.0e-4, 4.7e-3)
+    "circle": (1.2e-4, 1.5e-3, 9.0e-4),  # measured 9.1e-5, 1.1e-3, 6.9e-4 (DESIGN: 1.1e-4, 1.1e-3, 6.8e-4)
+    "square": (7.0e-4, 1.3e-3, 1.5e-1),  # measured 5.1e-4, 9.3e-4, 1.1e-1 (DESIGN: 5.8e-4, 1.1e-3, 1.2e-1)
+}
+
+
+@pytest.mark.parametrize("kind", EXPECTED_MSE)
+def test_case_studies_track_within_the_baseline(results, kind):
+    m = results[kind].metrics
+    for axis, bound in zip(("x", "y", "theta"), EXPECTED_MSE[kind], strict=True):
+        assert m["mse"][axis] < bound, (kind, axis, m["mse"][axis])
+    assert m["peak"]["torque_right"] <= 0.236 and m["peak"]["torque_left"] <= 0.236
+
+
+def test_square_corners_are_reported(results):
+    corners = results["square"].metrics["corners"]
+    assert [c["t"] for c in corners] == [8.0, 16.0, 24.0]
+    # The heading jumps by π/2 in one sample: right after each corner the error is most of that.
+    assert all(c["theta_error_max"] > 1.0 for c in corners)
+
+
+def test_runs_repeat_exactly():
+    a, b = cnpc.run({"simulation": {"samples": 20}}), cnpc.run({"simulation": {"samples": 20}})
+    np.testing.assert_array_equal(a.pose, b.pose)
+
+
+def test_disturbance_off_changes_the_run():
+    on = cnpc.run({"simulation": {"samples": 20}})
+    off = cnpc.run({"simulation": {"samples": 20, "disturbance": {"amplitude": 0.0}}})
+    assert not np.allclose(on.pose, off.pose)
+
+
+def test_wheel_speed_limit_is_respected_in_a_run():
+    r = cnpc.run({"robot": {"limit_wheel_speed": True}})
+    assert r.metrics["peak"]["wheel_speed"] <= 0.165 + 1e-9
+
+
+def test_csv_has_the_documented_columns(results, tmp_path):
+    r = results["circle"]
+    text = r.to_csv(tmp_path / "t.csv")
+    header, *rows = text.strip().splitlines()
+    assert header.split(",") == CSV_COLUMNS
+    assert len(rows) == 130
+    table = np.loadtxt(tmp_path / "t.csv", delimiter=",", skiprows=1)
+    np.testing.assert_allclose(table[:, CSV_COLUMNS.index("x")], r.pose[:, 0], rtol=1e-9)
+    np.testing.assert_allclose(table[:, CSV_COLUMNS.index("torque_left")], r.torques[:, 1], rtol=1e-9, atol=1e-15)
+
+
+def test_save_writes_a_complete_folder_and_replaces_only_its_own(results, tmp_path):
+    out = results["square"].save(tmp_path / "square")
+    assert {p.name for p in out.iterdir()} == {"metrics.json", "trajectory.csv", "scenario.toml", "plots"}
+    assert {p.name for p in (out / "plots").iterdir()} == {"path.png", "errors.png", "torques.png", "speeds.png"}
+    metrics = json.loads((out / "metrics.json").read_text())
+    for key in ("samples", "mse", "mse_all", "mse_steady", "max_abs_error", "peak", "obstacles", "path_length"):
+        assert key in metrics
+    assert load_metrics(out)["samples"] == 65
+    assert cnpc.load_scenario(out / "scenario.toml").resolved() == results["square"].scenario.resolved()
+    results["circle"].save(out)  # a cnpc folder is replaced whole
+    assert load_metrics(out)["samples"] == 130
+    assert [p.name for p in tmp_path.iterdir()] == ["square"]  # no temporary folders left
+    precious = tmp_path / "precious"
+    precious.mkdir()
+    (precious / "thesis.tex").write_text("keep me")
+    with pytest.raises(OutputError, match="not a cnpc results folder"):
+        results["circle"].save(precious)
+    assert (precious / "thesis.tex").read_text() == "keep me"
+
+
+def test_a_failed_write_leaves_nothing(tmp_path):
+    def fail(folder):
+        (folder / "half.txt").write_text("half")
+        raise RuntimeError("disk full")
+
+    with pytest.raises(RuntimeError):
+        write_atomically(tmp_path / "out", fail)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_plots_are_figures(results):
+    figures = results["lemniscate"].plot()
+    assert set(figures) == {"path", "errors", "torques", "speeds"}
+    assert figures["path"].axes[0].get_xlabel() == "x (m)"
+
+
+def test_obstacles_are_measured():
+    r = cnpc.run({"obstacles": [{"center": [0.75, 0.0], "size": [0.1, 0.1]}], "simulation": {"samples": 40}})
+    assert r.metrics["obstacles"]["collisions"] > 0  # the lemniscate crosses its centre
+    far = cnpc.run({"obstacles": [{"center": [5.0, 5.0], "size": [0.1, 0.1]}], "simulation": {"samples": 40}})
+    assert far.metrics["obstacles"]["collisions"] == 0 and far.metrics["obstacles"]["min_clearance"] > 3.0
