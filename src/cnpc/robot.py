@@ -33,6 +33,7 @@ constraint (3.27) ``−ẋ sin θ + ẏ cos θ = 0`` holds by construction.
 from __future__ import annotations
 
 from collections.abc import Callable
+import functools
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -192,6 +193,7 @@ def _saturate_wheels(state: jnp.ndarray, robot: RobotParams) -> jnp.ndarray:
     return state.at[3].set(0.5 * (v_r + v_l)).at[4].set((v_r - v_l) / robot.wheel_base)
 
 
+@functools.lru_cache(maxsize=64)
 def make_step(
     robot: RobotParams,
     disturbance: Disturbance,
@@ -220,7 +222,9 @@ def make_step(
     Returns
     -------
     callable
-        A jit-compiled JAX function, pure and differentiable.
+        A jit-compiled JAX function, pure and differentiable.  Built once per
+        distinct set of arguments (all hashable settings), so repeated runs
+        of one scenario compile the plant once.
 
     Notes
     -----
