@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from cnpc.geometry import box, footprint, polygon_distance, polygons_overlap, wrap_angle
-from cnpc.metrics import compute_metrics, corner_samples, obstacle_metrics, world_errors
+from cnpc.metrics import compute_metrics, obstacle_metrics, world_errors
 from cnpc.robot import RobotParams
 from cnpc.scenario import Obstacle
 from cnpc.simulate import RunResult
@@ -67,12 +67,6 @@ def test_peaks_energy_and_smoothness():
     assert m["saturated_fraction"] == pytest.approx(1 / 3)
     assert m["path_length"] == pytest.approx(1.0)
     assert m["compute"]["step_ms_median"] == pytest.approx(0.1)
-
-
-def test_corners_report_the_error_after_each_heading_jump():
-    pose = np.zeros((10, 3))
-    pose[4:, 2] = np.pi / 2
-    np.testing.assert_array_equal(corner_samples(pose), [4])
 
 
 def test_collisions_and_clearance_by_hand():

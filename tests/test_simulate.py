@@ -49,6 +49,7 @@ def test_square_corners_are_reported(results):
     assert [c["t"] for c in corners] == [8.0, 16.0, 24.0]
     # The heading jumps by π/2 in one sample: right after each corner the error is most of that.
     assert all(c["theta_error_max"] > 1.0 for c in corners)
+    assert results["lemniscate"].metrics["corners"] == []  # a smooth curve has none
 
 
 def test_runs_repeat_exactly():

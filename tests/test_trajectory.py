@@ -71,6 +71,8 @@ def test_square_is_decision_1():
     turning = np.flatnonzero(ref.w)
     np.testing.assert_array_equal(turning, [15, 31, 47])
     np.testing.assert_allclose(ref.w[turning], np.pi / 2 / 0.5)
+    assert ref.corners == (16, 32, 48)
+    assert lemniscate().corners == () and circle().corners == ()
     # The obstacle start and end points of §6.3.3 fall on the grid.
     assert 0.3125 in ref.pose[:17, 0] and 0.6875 in ref.pose[:17, 0]
 

@@ -41,11 +41,6 @@ def mse(errors: np.ndarray) -> dict[str, float | None]:
     return {"x": float(m[0]), "y": float(m[1]), "theta": float(m[2])}
 
 
-def corner_samples(reference_pose: np.ndarray, tolerance: float = 1e-9) -> np.ndarray:
-    """Samples at which the reference heading jumps (the corners of a polyline)."""
-    return np.flatnonzero(np.abs(np.diff(reference_pose[:, 2])) > tolerance) + 1
-
-
 def obstacle_metrics(
     pose: np.ndarray, robot: RobotParams, obstacles: tuple[Obstacle, ...]
 ) -> dict[str, int | float | None]:
@@ -98,7 +93,7 @@ def compute_metrics(result: RunResult) -> dict[str, Any]:
     limit = result.robot.max_torque
     window = max(1, math.ceil(CORNER_WINDOW_S / ref.sample_time))
     corners = []
-    for k in corner_samples(ref.pose):
+    for k in ref.corners:
         seg = e[k : k + window]
         corners.append(
             {

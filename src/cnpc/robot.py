@@ -32,8 +32,8 @@ constraint (3.27) ``−ẋ sin θ + ẏ cos θ = 0`` holds by construction.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
 

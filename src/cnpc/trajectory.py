@@ -42,6 +42,9 @@ class Reference:
         Ts, s.
     name : str
         What it is, for plots and tables.
+    corners : tuple of int
+        Samples at which the reference heading jumps (a polyline's corners);
+        empty for smooth curves.
     """
 
     t: np.ndarray
@@ -52,6 +55,7 @@ class Reference:
     dw: np.ndarray
     sample_time: float
     name: str = "reference"
+    corners: tuple[int, ...] = ()
 
     @property
     def samples(self) -> int:
@@ -235,7 +239,8 @@ def waypoints(
     w = np.append(np.diff(theta) / sample_time, 0.0)
     dv = np.append(np.diff(v) / sample_time, 0.0)
     dw = np.append(np.diff(w) / sample_time, 0.0)
-    return Reference(t, np.column_stack([position, theta]), v, w, dv, dw, sample_time, name)
+    corners = tuple(int(k) for k in np.flatnonzero(np.diff(theta)) + 1)
+    return Reference(t, np.column_stack([position, theta]), v, w, dv, dw, sample_time, name, corners)
 
 
 def square(
