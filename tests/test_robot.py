@@ -194,3 +194,17 @@ def test_robot_params_are_validated():
         RobotParams(mass=0.0)
     with pytest.raises(ValueError, match="finite"):
         RobotParams(inertia=float("nan"))
+
+
+def test_jax_step_is_differentiable_and_matches_finite_differences():
+    import jax
+
+    plant = Plant(ROBOT, Disturbance(), 0.5)
+    state = plant.initial_state([0.2, 0.1, 0.3], [0.05, 0.1])
+    tau = np.array([0.003, -0.001])
+    jac = np.asarray(jax.jacobian(plant.jax_step, argnums=1)(state, tau, 1.0))
+    h = 1e-7
+    fd = np.column_stack(
+        [(plant.step(state, tau + h * e, 1.0) - plant.step(state, tau - h * e, 1.0)) / (2 * h) for e in np.eye(2)]
+    )
+    np.testing.assert_allclose(jac, fd, rtol=1e-5, atol=1e-8)

@@ -117,7 +117,6 @@ class Kanayama(Settings):
     kx: float = Field(1.5, gt=0, description="k_x, 1/s")
     ky: float = Field(25.0, gt=0, description="k_y, 1/m^2")
     ktheta: float = Field(8.0, gt=0, description="k_θ, 1/m")
-    horizon: int = Field(1, ge=1, description="reference samples looked ahead (the law uses k+1)")
 
 
 Controller = Annotated[Union[Kanayama], Field(discriminator="kind")]

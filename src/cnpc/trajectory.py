@@ -62,11 +62,6 @@ class Reference:
         """K, the number of samples."""
         return int(self.t.shape[0])
 
-    @property
-    def speeds(self) -> np.ndarray:
-        """``[v_r, w_r]`` per sample, shape (K, 2)."""
-        return np.column_stack([self.v, self.w])
-
     def window(self, k: int, horizon: int) -> np.ndarray:
         """Indices k, k+1, …, k+horizon, clamped to the last sample (the reference then stands still).
 

@@ -136,7 +136,7 @@ class KanayamaController:
         s = self.settings
         e = robot_frame_error(reference.pose[k], pose)
         # The torques set the speeds reached at t_k+1, so the feedforward is the reference's then.
-        ahead = min(k + 1, reference.samples - 1)
+        ahead = reference.window(k, 1)[-1]
         v_r, w_r = reference.v[ahead], reference.w[ahead]
         v_c = v_r * np.cos(e[2]) + s.kx * e[0]
         w_c = w_r + v_r * (s.ky * e[1] + s.ktheta * np.sin(e[2]))
