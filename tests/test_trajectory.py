@@ -126,7 +126,7 @@ points = st.lists(st.tuples(st.floats(-3, 3), st.floats(-3, 3)), min_size=2, max
 @given(points, st.floats(0.05, 0.5))
 def test_polyline_samples_lie_on_the_path_and_keep_the_speed(pts, speed):
     pts = np.array(pts)
-    if np.any(np.hypot(*np.diff(pts, axis=0).T) < 1e-3):
+    if np.any(np.hypot(*np.diff(pts, axis=0).T) <= 1e-12):
         with pytest.raises(TrajectoryError):
             waypoints(pts, speed)
         return
