@@ -40,6 +40,16 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--out", metavar="DIR", help="results folder (default: results/<scenario name>)")
     show = sub.add_parser("show", help="print the metrics of a results folder")
     show.add_argument("directory", metavar="DIR")
+    export = sub.add_parser("export", help="export a run's wheel commands to a real robot")
+    targets = export.add_subparsers(dest="target", required=True, metavar="TARGET")
+    boebot = targets.add_parser("boebot", help="a PBASIC 2.5 program for the Boe-Bot's BASIC Stamp 2 (chapter 7)")
+    boebot.add_argument("run_dir", metavar="RUN_DIR", help="a results folder written by 'cnpc run'")
+    boebot.add_argument("--out", metavar="FILE.bs2", help="program file (default: RUN_DIR/boebot.bs2)")
+    boebot.add_argument(
+        "--reverse",
+        action="store_true",
+        help="Parallax's servo wiring (forward: 650 on P12, 850 on P13) instead of the thesis's signs (7.5, 7.6)",
+    )
     return parser
 
 
@@ -122,13 +132,30 @@ def _show(args: argparse.Namespace, console: Console) -> None:
     _print_metrics(console, load_metrics(args.directory), str(args.directory))
 
 
+def _export(args: argparse.Namespace, console: Console) -> None:
+    from cnpc.hardware.boebot import EEPROM_BYTES, export_run, max_samples
+
+    done = export_run(args.run_dir, args.out, reverse=args.reverse)
+    table = done.table
+    console.print(
+        f"{done.program}: {table.samples} samples ({table.samples * 3} bytes of tables of {EEPROM_BYTES}; "
+        f"at most {max_samples()} samples fit), {table.clamped_count} wheel commands clamped to the servo range"
+    )
+    console.print(f"table in {done.table_csv}, plot in {done.plot}")
+    if table.clamped_count:
+        console.print(
+            "the run's wheels outran the servos (0.165 m/s): run it with "
+            "--set robot.limit_wheel_speed=true for commands the robot can follow"
+        )
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``cnpc`` console script; returns the exit status."""
     args = _parser().parse_args(argv)
     console = Console()
     errors = Console(stderr=True)
     try:
-        {"run": _run, "show": _show}[args.command](args, console)
+        {"run": _run, "show": _show, "export": _export}[args.command](args, console)
     except CnpcError as exc:
         errors.print(f"error: {exc}", markup=False, highlight=False, soft_wrap=True)
         return EXIT_USAGE

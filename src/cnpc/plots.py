@@ -25,6 +25,7 @@ from cnpc.metrics import world_errors
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
+    from cnpc.hardware.boebot import ServoTable
     from cnpc.simulate import RunResult
 
 
@@ -112,6 +113,22 @@ def plot_speeds(result: RunResult, axes: tuple[Axes, Axes] | None = None) -> tup
     bottom.grid(True, alpha=0.3)
     bottom.legend(fontsize="small")
     return top, bottom
+
+
+def plot_servo_table(table: ServoTable, ax: Axes | None = None, title: str = "PULSOUT duration arguments") -> Axes:
+    """Duration arguments of the right and left servos per sample (Figs. 7.9, 7.13, 7.21)."""
+    ax = _axes(ax)
+    ax.step(table.t, table.duration[:, 0], where="post", label="right (P12)")
+    ax.step(table.t, table.duration[:, 1], where="post", label="left (P13)")
+    for level, text in ((650, "1.3 ms"), (750, "1.5 ms: stop"), (850, "1.7 ms")):
+        ax.axhline(level, color="tab:gray", linestyle=":", linewidth=1)
+        ax.annotate(text, (table.t[0], level), fontsize="x-small", color="tab:gray", va="bottom")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("duration argument (2 µs units)")
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize="small")
+    return ax
 
 
 def plot_run(result: RunResult, directory: str | Path | None = None) -> dict[str, Figure]:
