@@ -89,3 +89,22 @@ def test_show_refuses_what_is_not_a_results_folder(tmp_path):
 def test_usage_errors_exit_2(tmp_path):
     assert cnpc("fly", cwd=tmp_path).returncode == 2
     assert cnpc(cwd=tmp_path).returncode == 2
+
+
+def test_export_boebot(tmp_path):
+    assert cnpc("run", "--set", "robot.limit_wheel_speed=true", "--out", "run", cwd=tmp_path).returncode == 0
+    done = cnpc("export", "boebot", "run", "--out", "robot/lemniscate.bs2", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    program = (tmp_path / "robot" / "lemniscate.bs2").read_text()
+    assert program.startswith("' {$STAMP BS2}\n' {$PBASIC 2.5}\n")
+    assert (tmp_path / "robot" / "lemniscate.csv").is_file() and (tmp_path / "robot" / "lemniscate.png").is_file()
+    assert "300 bytes of tables" in done.stdout
+
+
+def test_export_refusals_exit_2_and_write_nothing(tmp_path):
+    done = cnpc("export", "boebot", "nowhere", cwd=tmp_path)
+    assert done.returncode == 2 and "no such results folder" in done.stderr and "Traceback" not in done.stderr
+    assert cnpc("run", "--set", "simulation.samples=700", "--out", "long", cwd=tmp_path).returncode == 0
+    done = cnpc("export", "boebot", "long", cwd=tmp_path)
+    assert done.returncode == 2 and "at most 597 samples fit" in done.stderr
+    assert not list((tmp_path / "long").glob("*boebot*"))
