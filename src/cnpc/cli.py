@@ -38,6 +38,12 @@ def _parser() -> argparse.ArgumentParser:
         help="override a scenario key, e.g. --set robot.mass=0.7 (repeatable)",
     )
     run.add_argument("--out", metavar="DIR", help="results folder (default: results/<scenario name>)")
+    ident = sub.add_parser("identify", help="train the posture identifier (chapter 4) on a scenario's robot")
+    ident.add_argument("scenario", nargs="?", help="scenario TOML file (default: the thesis lemniscate case)")
+    ident.add_argument(
+        "--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE", help="override a key"
+    )
+    ident.add_argument("--out", metavar="DIR", help="results folder (default: results/<scenario name>-identifier)")
     show = sub.add_parser("show", help="print the metrics of a results folder")
     show.add_argument("directory", metavar="DIR")
     export = sub.add_parser("export", help="export a run's wheel commands to a real robot")
@@ -126,6 +132,56 @@ def _run(args: argparse.Namespace, console: Console) -> None:
     console.print(f"results in {out}/")
 
 
+def identify_table(summary: dict[str, Any]) -> Table:
+    """Training and validation figures of ``identify.json`` beside the thesis's."""
+    table = Table(title="posture identifier (MSE 4.10, m² + rad²)", title_justify="left")
+    for column in ("figure", "training set", "test set", "thesis (training set)"):
+        table.add_column(column, justify="right" if column != "figure" else "left")
+    thesis = summary["thesis"]
+    sp, par = summary["series_parallel"], summary["parallel"]
+    train, test = summary["train"], summary["test"]
+    table.add_row("series-parallel epochs", str(sp["epochs"]), "", str(thesis["series_parallel_epochs"]))
+    table.add_row("parallel epochs", str(par["epochs"]), "", str(thesis["parallel_epochs"]))
+    table.add_row(
+        "one-step MSE", _fmt(train["mse_one_step"]), _fmt(test["mse_one_step"]), _fmt(thesis["series_parallel"])
+    )
+    window = test["window"]
+    table.add_row(f"{window}-step parallel MSE", _fmt(train["mse_parallel"]), _fmt(test["mse_parallel"]), "")
+    table.add_row(
+        "whole free-run MSE", _fmt(train["mse_free_run"]), _fmt(test["mse_free_run"]), _fmt(thesis["parallel"])
+    )
+    key = next(k for k in test if k.endswith("_step_error_m"))
+    for stat in ("median", "p95"):
+        table.add_row(f"{window}-step position error {stat} (m)", _fmt(train[key][stat]), _fmt(test[key][stat]), "")
+    table.add_row("wall time (s)", _fmt(summary["wall_s"]), "", "")
+    return table
+
+
+def _identify(args: argparse.Namespace, console: Console) -> None:
+    from cnpc.output import check_target, save_identification
+    from cnpc.pipeline import identify
+    from cnpc.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario, args.overrides)
+    out = Path(args.out) if args.out else Path("results") / f"{scenario.name}-identifier"
+    check_target(out)
+    settings = scenario.identifier
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    with Progress(*columns, console=console, transient=True) as progress:
+        tasks = {
+            "series-parallel": progress.add_task("series-parallel", total=settings.series_epochs),
+            "parallel": progress.add_task("parallel", total=settings.parallel_epochs),
+        }
+
+        def report(stage: str, epoch: int, epochs: int, mse: float) -> None:
+            progress.update(tasks[stage], completed=epoch, description=f"{stage}: MSE {mse:.2e}")
+
+        ident, summary, data = identify(scenario, progress=report)
+        save_identification(ident, summary, data, out, scenario)
+    console.print(identify_table(summary.summary()))
+    console.print(f"identifier in {out}/identifier.npz")
+
+
 def _show(args: argparse.Namespace, console: Console) -> None:
     from cnpc.output import load_metrics
 
@@ -155,7 +211,8 @@ def main(argv: list[str] | None = None) -> int:
     console = Console()
     errors = Console(stderr=True)
     try:
-        {"run": _run, "show": _show, "export": _export}[args.command](args, console)
+        commands = {"run": _run, "identify": _identify, "show": _show, "export": _export}
+        commands[args.command](args, console)
     except CnpcError as exc:
         errors.print(f"error: {exc}", markup=False, highlight=False, soft_wrap=True)
         return EXIT_USAGE

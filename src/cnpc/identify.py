@@ -71,7 +71,12 @@ class IdentifierSettings(Settings):
     rate_decay : float
         Each stage's learning rate decays geometrically from its initial value
         to this fraction of it at the stage's last epoch (1: constant, as the
-        thesis; 0.1 by default, which removes most of per-pattern SGD's noise).
+        thesis; 0.03 by default, which removes most of per-pattern SGD's noise).
+    restarts, restart_epochs : int
+        The series-parallel stage starts from ``restarts`` random weight draws,
+        trains each for ``restart_epochs`` and keeps the best (by training
+        MSE): per-pattern back-propagation on a recurrent cell is sensitive to
+        its initial weights (measured: one draw in four ends 5-10× worse).
     series_epochs, series_mse : int, float
         Series-parallel stage: epoch limit and the MSE (4.10) bound that stops it.
     parallel : {"windows", "thesis", "none"}
@@ -79,7 +84,8 @@ class IdentifierSettings(Settings):
     parallel_epochs, parallel_mse : int, float
         Its epoch limit and MSE bound (on the parallel stage's own error).
     parallel_learning_rate : float, optional
-        Default: a fifth of ``learning_rate``.
+        Default: ``learning_rate / 25`` (0.002 for the body form): a window's
+        gradient sums five steps' sensitivities.
     window : int
         Free-run window of ``parallel = "windows"`` and of the validation, samples.
     train_samples, test_samples : int
@@ -96,11 +102,13 @@ class IdentifierSettings(Settings):
     beta: float | None = Field(None, gt=0, lt=1)
     learning_rate: float | None = Field(None, gt=0)
     momentum: float = Field(0.0, ge=0, lt=1)
-    rate_decay: float = Field(0.1, gt=0, le=1)
-    series_epochs: int = Field(300, ge=1)
+    rate_decay: float = Field(0.03, gt=0, le=1)
+    restarts: int = Field(4, ge=1)
+    restart_epochs: int = Field(60, ge=1)
+    series_epochs: int = Field(500, ge=1)
     series_mse: float = Field(0.0, ge=0)
     parallel: Literal["windows", "thesis", "none"] = "windows"
-    parallel_epochs: int = Field(150, ge=0)
+    parallel_epochs: int = Field(500, ge=0)
     parallel_mse: float = Field(0.0, ge=0)
     parallel_learning_rate: float | None = Field(None, gt=0)
     window: int = Field(5, ge=1)
@@ -119,7 +127,7 @@ class IdentifierSettings(Settings):
     @property
     def parallel_rate(self) -> float:
         """The parallel-stage learning rate in force."""
-        return self.parallel_learning_rate if self.parallel_learning_rate is not None else self.rate / 5
+        return self.parallel_learning_rate if self.parallel_learning_rate is not None else self.rate / 25
 
 
 @dataclass(frozen=True)
@@ -311,7 +319,9 @@ class Identifier:
         if sample_time is not None and sample_time != self.sample_time:
             raise IdentifierError(f"identifier was trained for Ts = {self.sample_time} s, not {sample_time} s")
 
-    def predict(self, state: ElmanState, q_prev, q, tau_prev, taus) -> tuple[np.ndarray, ElmanState]:
+    def predict(
+        self, state: ElmanState, q_prev: np.ndarray, q: np.ndarray, tau_prev: np.ndarray, taus: np.ndarray
+    ) -> tuple[np.ndarray, ElmanState]:
         """Parallel-mode prediction of ``len(taus)`` poses (see `cnpc.nn.posture.rollout`)."""
         poses, state = _rollout_jit(self.form, self.sample_time, self.model, state, q_prev, q, tau_prev, taus)
         return np.asarray(poses), state
@@ -392,7 +402,18 @@ def _rollout_jit(form, ts, model, state, q_prev, q, tau_prev, taus):
 
 
 @partial(jax.jit, static_argnums=(0, 1))
-def online_step(form: str, ts: float, model, state, q_prev, q, tau_prev, tau, q_next, rate: float):
+def online_step(
+    form: str,
+    ts: float,
+    model: posture.PostureModel,
+    state: ElmanState,
+    q_prev: jnp.ndarray,
+    q: jnp.ndarray,
+    tau_prev: jnp.ndarray,
+    tau: jnp.ndarray,
+    q_next: jnp.ndarray,
+    rate: float,
+) -> tuple[posture.PostureModel, ElmanState, jnp.ndarray, jnp.ndarray, jnp.ndarray]:
     """One on-line update from one new measured sample (§4.4, §5.3.2), plus both Jacobians.
 
     Returns ``(model, state, prediction, thesis_jacobian, exact_jacobian)``:
@@ -457,9 +478,12 @@ def _normalisation(form: str, patterns: Patterns, ts: float) -> tuple[np.ndarray
     return (*stats(inputs), *stats(targets))
 
 
-def initial_model(form: str, settings: IdentifierSettings, patterns: Patterns, ts: float, seed: int):
-    """Random weights, α and β from ``seed``, and the training data's normalisation."""
+def initial_model(
+    form: str, settings: IdentifierSettings, patterns: Patterns, ts: float, seed: int, draw: int = 0
+) -> posture.PostureModel:
+    """Random weights (draw number ``draw``), α and β from ``seed``, and the training data's normalisation."""
     key_w, key_a, key_b = jax.random.split(jax.random.PRNGKey(seed), 3)
+    key_w = jax.random.fold_in(key_w, draw)
     nh = settings.hidden
     params = init_params(key_w, posture.N_INPUTS[form], nh, posture.N_OUTPUTS)
 
@@ -475,7 +499,30 @@ def initial_model(form: str, settings: IdentifierSettings, patterns: Patterns, t
     )  # fmt: skip
 
 
-def evaluate(form: str, ts: float, model, patterns: Patterns, window: int = 5) -> dict[str, Any]:
+def predictions(
+    form: str, ts: float, model: posture.PostureModel, patterns: Patterns, window: int = 5
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The identifier against a data set: one-step, windowed free-run, and whole free-run poses.
+
+    Returns
+    -------
+    one_step : numpy.ndarray, shape (K, 3)
+        Series-parallel predictions of q(k+1) (Fig. 4.5).
+    windows : numpy.ndarray, shape (K − window + 1, window, 3)
+        Parallel-mode predictions q_m(s+1 … s+window) from the measured history at each s.
+    free_run : numpy.ndarray, shape (K, 3)
+        One parallel-mode run over the whole set (Fig. 4.6).
+    """
+    data = tuple(jnp.asarray(a) for a in patterns.arrays())
+    one_step, states = _series_pass(form, ts, model, data)
+    starts = jnp.asarray(_window_starts(patterns.q.shape[0], window))
+    windows = _window_predictions(form, ts, window, model, data, states, starts)
+    nh = model.alpha.shape[0]
+    free, _ = _rollout_jit(form, ts, model, zero_state(nh), data[0][0], data[1][0], data[2][0], data[3])
+    return np.asarray(one_step), np.asarray(windows), np.asarray(free)
+
+
+def evaluate(form: str, ts: float, model: posture.PostureModel, patterns: Patterns, window: int = 5) -> dict[str, Any]:
     """Validation figures on a data set (§4.3.5): one step, N-step windows, a whole free run.
 
     Returns ``mse_one_step`` (series-parallel, 4.10), ``mse_parallel`` (4.10
@@ -485,17 +532,12 @@ def evaluate(form: str, ts: float, model, patterns: Patterns, window: int = 5) -
     ``five_step_error_m`` (``{"median", "p95"}`` of the position error at the
     window's last step).
     """
-    data = tuple(jnp.asarray(a) for a in patterns.arrays())
-    preds, states = _series_pass(form, ts, model, data)
-    starts = jnp.asarray(_window_starts(patterns.q.shape[0], window))
-    windows = np.asarray(_window_predictions(form, ts, window, model, data, states, starts))
-    true = np.stack([patterns.q_next[s : s + window] for s in np.asarray(starts)])
+    one_step, windows, free = predictions(form, ts, model, patterns, window)
+    true = np.stack([patterns.q_next[s : s + window] for s in range(windows.shape[0])])
     err = windows - true
     last = np.hypot(err[:, -1, 0], err[:, -1, 1])
-    free = np.asarray(_rollout_jit(form, ts, model, zero_state(model.alpha.shape[0]),
-                                   data[0][0], data[1][0], data[2][0], data[3])[0])  # fmt: skip
     return {
-        "mse_one_step": float(_pose_mse(preds, data[4])),
+        "mse_one_step": float(np.mean(np.sum((one_step - patterns.q_next) ** 2, axis=-1))),
         "mse_parallel": float(np.mean(np.sum(err**2, axis=-1))),
         "mse_free_run": float(np.mean(np.sum((free - patterns.q_next) ** 2, axis=-1))),
         f"{_count_word(window)}_step_error_m": {
@@ -540,9 +582,20 @@ def train(
     form, ts = settings.form, plant.sample_time
     train_data = Patterns.from_excitation(excite(plant, settings.train_samples, settings.excitation, seed))
     test_data = Patterns.from_excitation(excite(plant, settings.test_samples, settings.excitation, seed + 1))
-    model = initial_model(form, settings, train_data, ts, seed)
     data = tuple(jnp.asarray(a) for a in train_data.arrays())
-    velocity = jax.tree.map(jnp.zeros_like, model.params)
+    zeros = partial(jax.tree.map, jnp.zeros_like)
+    candidates = []
+    for draw in range(settings.restarts):
+        model = initial_model(form, settings, train_data, ts, seed, draw)
+        velocity = zeros(model.params)
+        for _ in range(settings.restart_epochs if settings.restarts > 1 else 0):
+            params, velocity, mse = _series_epoch(form, ts, model, velocity, data, settings.rate, settings.momentum)
+            model = model._replace(params=params)
+        score = float(mse) if settings.restarts > 1 else 0.0
+        candidates.append((score if np.isfinite(score) else np.inf, draw))
+    best_draw = min(candidates)[1]
+    model = initial_model(form, settings, train_data, ts, seed, best_draw)
+    velocity = zeros(model.params)
 
     def annealed(rate: float, epoch: int, epochs: int) -> float:
         return rate * settings.rate_decay ** (epoch / max(epochs - 1, 1))
@@ -559,31 +612,44 @@ def train(
             break
 
     parallel_curve: list[float] = []
-    velocity = jax.tree.map(jnp.zeros_like, model.params)
+    velocity = zeros(model.params)
     starts = jnp.asarray(_window_starts(train_data.q.shape[0], settings.window))
-    for epoch in range(settings.parallel_epochs if settings.parallel != "none" else 0):
-        rate, mom = annealed(settings.parallel_rate, epoch, settings.parallel_epochs), settings.momentum
+    epochs = settings.parallel_epochs if settings.parallel != "none" else 0
+    # Backtracking: an epoch that more than triples the error is undone and the rate halved
+    # (measured: without it, one seed in five blows up at the first epoch and never recovers).
+    best_mse, best_params, scale = np.inf, model.params, 1.0
+    if epochs:
+        _, windows, _ = predictions(form, ts, model, train_data, settings.window)
+        true = np.stack([train_data.q_next[s : s + settings.window] for s in range(windows.shape[0])])
+        best_mse = float(np.mean(np.sum((windows - true) ** 2, axis=-1)))
+    for epoch in range(epochs):
+        rate = scale * annealed(settings.parallel_rate, epoch, epochs)
         if settings.parallel == "thesis":
-            params, velocity, mse = _thesis_parallel_epoch(form, ts, model, velocity, data, rate, mom)
+            params, velocity, mse = _thesis_parallel_epoch(form, ts, model, velocity, data, rate, settings.momentum)
         else:
             _, states = _series_pass(form, ts, model, data)
             params, velocity, mse = _window_epoch(form, ts, settings.window, model, velocity, data, states,
-                                                  starts, rate, mom)  # fmt: skip
-        if not np.isfinite(float(mse)):
-            parallel_curve.append(float(mse))
-            break  # diverged: keep the last finite weights
-        model = model._replace(params=params)
-        parallel_curve.append(float(mse))
+                                                  starts, rate, settings.momentum)  # fmt: skip
+        mse = float(mse)
+        parallel_curve.append(mse)
+        if not np.isfinite(mse) or mse > 3.0 * best_mse:
+            model, velocity, scale = model._replace(params=best_params), zeros(best_params), 0.5 * scale
+        else:
+            model = model._replace(params=params)
+            if mse < best_mse:
+                best_mse, best_params = mse, params
         if progress:
-            progress("parallel", epoch + 1, settings.parallel_epochs, parallel_curve[-1])
-        if parallel_curve[-1] < settings.parallel_mse:
+            progress("parallel", epoch + 1, epochs, mse)
+        if best_mse < settings.parallel_mse:
             break
+    if parallel_curve and not parallel_curve[-1] <= 1.5 * best_mse:
+        model = model._replace(params=best_params)  # ended on a bad epoch: take the best one
 
     report_train = evaluate(form, ts, model, train_data, settings.window)
     report_test = evaluate(form, ts, model, test_data, settings.window)
     wall = time.perf_counter() - start
     report = TrainingReport(np.array(series_curve), np.array(parallel_curve), report_train, report_test, wall)
-    meta = {"seed": seed, "settings": settings.model_dump(mode="json"), **report.summary()}
+    meta = {"seed": seed, "weight_draw": best_draw, "settings": settings.model_dump(mode="json"), **report.summary()}
     ident = Identifier(form, model, ts, plant.robot, meta)
     return ident, report, {"train": train_data, "test": test_data}
 
@@ -614,7 +680,11 @@ def default_cache_dir() -> Path:
 
 
 def load_or_train(
-    plant: Plant, settings: IdentifierSettings, seed: int, cache_dir: Path | None = None, progress=None
+    plant: Plant,
+    settings: IdentifierSettings,
+    seed: int,
+    cache_dir: Path | None = None,
+    progress: Callable[[str, int, int, float], None] | None = None,
 ) -> Identifier:
     """The cached identifier for these settings, training (and caching) it on a miss.
 

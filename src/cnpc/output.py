@@ -19,14 +19,17 @@ from typing import TYPE_CHECKING, Any
 from cnpc.errors import OutputError
 
 if TYPE_CHECKING:
+    from cnpc.identify import Identifier, Patterns, TrainingReport
+    from cnpc.scenario import Scenario
     from cnpc.simulate import RunResult
 
 MARKER = "metrics.json"
+MARKERS = (MARKER, "identify.json")  # a run's folder, an identifier's folder
 
 
 def is_results_folder(path: Path) -> bool:
-    """True for a folder that cnpc wrote (it holds ``metrics.json``)."""
-    return path.is_dir() and (path / MARKER).is_file()
+    """True for a folder that cnpc wrote (it holds ``metrics.json`` or ``identify.json``)."""
+    return path.is_dir() and any((path / marker).is_file() for marker in MARKERS)
 
 
 def check_target(target: Path) -> None:
@@ -38,8 +41,8 @@ def check_target(target: Path) -> None:
 def write_atomically(directory: str | Path, fill: Callable[[Path], None]) -> Path:
     """Create ``directory`` by calling ``fill(tmp)`` on a temporary folder, then moving it into place.
 
-    An existing ``directory`` is replaced only if cnpc wrote it (it holds
-    ``metrics.json``); any other existing path is refused, never overwritten.
+    An existing ``directory`` is replaced only if cnpc wrote it (it holds one
+    of `MARKERS`); any other existing path is refused, never overwritten.
 
     Raises
     ------
@@ -117,3 +120,37 @@ def load_metrics(directory: str | Path) -> dict[str, Any]:
     if not isinstance(data, dict) or "mse" not in data:
         raise OutputError(f"{path}: not a cnpc metrics file")
     return data
+
+
+def save_identification(
+    ident: Identifier,
+    report: TrainingReport,
+    data: dict[str, Patterns],
+    directory: str | Path,
+    scenario: Scenario | None = None,
+) -> Path:
+    """Write ``identifier.npz``, ``identify.json``, the resolved scenario and the plots of a training."""
+    from cnpc.identify import predictions
+    from cnpc.plots import plot_identifier, plot_learning_curves
+    from cnpc.scenario import dump_scenario
+
+    window = int(report.test["window"])
+
+    def fill(tmp: Path) -> None:
+        ident.save(tmp / "identifier.npz")
+        (tmp / "identify.json").write_text(json.dumps(report.summary(), indent=2) + "\n")
+        if scenario is not None:
+            (tmp / "scenario.toml").write_text(dump_scenario(scenario))
+        plots = tmp / "plots"
+        plots.mkdir()
+        plot_learning_curves(report).figure.savefig(plots / "learning_curves.png", dpi=110)
+        for name, patterns in data.items():
+            one_step, windows, _ = predictions(ident.form, ident.sample_time, ident.model, patterns, window)
+            shown = slice(0, min(200, patterns.q.shape[0]))
+            fig = plot_identifier(
+                patterns.q_next[shown], one_step[shown], windows[: shown.stop - window + 1],
+                ident.sample_time, f"identifier ({ident.form} form) against the plant: {name} set",
+            )  # fmt: skip
+            fig.savefig(plots / f"identifier_{name}.png", dpi=110)
+
+    return write_atomically(directory, fill)

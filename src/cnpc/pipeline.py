@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from cnpc.control.base import build_controller
+from cnpc.identify import Identifier, Patterns, TrainingReport, train
 from cnpc.robot import Plant
 from cnpc.scenario import Scenario, load_scenario
 from cnpc.simulate import RunResult, simulate
@@ -63,3 +64,19 @@ def run(
         scenario=scenario,
         progress=progress,
     )
+
+
+def identify(
+    scenario: Scenario | str | Path | dict[str, Any] | None = None,
+    *,
+    progress: Callable[[str, int, int, float], None] | None = None,
+) -> tuple[Identifier, TrainingReport, dict[str, Patterns]]:
+    """Train the posture identifier (chapter 4) on the robot of ``scenario``.
+
+    Uses the scenario's ``[robot]``, its plant settings (sample time,
+    disturbance, integrator) and ``[identifier]``; the seed is
+    ``identifier.seed`` or else ``simulation.seed``.  See `cnpc.identify.train`.
+    """
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
+    return train(build_plant(scenario), scenario.identifier, scenario.simulation.seed, progress)

@@ -16,6 +16,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Polygon, Rectangle
 
@@ -26,6 +27,7 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
     from cnpc.hardware.boebot import ServoTable
+    from cnpc.identify import TrainingReport
     from cnpc.simulate import RunResult
 
 
@@ -129,6 +131,49 @@ def plot_servo_table(table: ServoTable, ax: Axes | None = None, title: str = "PU
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize="small")
     return ax
+
+
+def plot_learning_curves(report: TrainingReport, ax: Axes | None = None) -> Axes:
+    """MSE (4.10) per epoch of the series-parallel and parallel stages (Fig. 4.10)."""
+    ax = _axes(ax)
+    series = report.series_curve
+    epochs = np.arange(1, series.size + 1)
+    ax.semilogy(epochs, series, label="series-parallel (one step)")
+    if report.parallel_curve.size:
+        par = np.arange(series.size + 1, series.size + report.parallel_curve.size + 1)
+        ax.semilogy(par, report.parallel_curve, label="parallel (free-run windows)")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("MSE (4.10), m² + rad²")
+    ax.set_title("identifier: learning curves")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize="small")
+    return ax
+
+
+def plot_identifier(
+    true_next: np.ndarray, one_step: np.ndarray, windows: np.ndarray, sample_time: float, title: str
+) -> Figure:
+    """The identifier against the plant (Figs. 4.9, 4.11, 4.13): x, y, θ over time.
+
+    ``true_next`` (K, 3) are the plant's poses q(k+1); ``one_step`` the
+    series-parallel predictions; ``windows`` (S, N, 3) the N-step free runs, of
+    which each window's last pose is drawn at its own time.
+    """
+    fig = Figure(figsize=(7.0, 7.0), layout="constrained")
+    axes = fig.subplots(3, 1, sharex=True)
+    t = (np.arange(true_next.shape[0]) + 1) * sample_time
+    n = windows.shape[1]
+    t_n = (np.arange(windows.shape[0]) + n) * sample_time
+    for i, (ax, label) in enumerate(zip(axes, ("x (m)", "y (m)", "θ (rad)"), strict=True)):
+        ax.plot(t, true_next[:, i], color="black", linewidth=1.2, label="plant")
+        ax.plot(t, one_step[:, i], "--", color="tab:blue", linewidth=1, label="identifier, one step")
+        ax.plot(t_n, windows[:, -1, i], ":", color="tab:orange", linewidth=1.2, label=f"identifier, {n} steps")
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+    axes[0].set_title(title)
+    axes[0].legend(fontsize="small", loc="best")
+    axes[-1].set_xlabel("t (s)")
+    return fig
 
 
 def plot_run(result: RunResult, directory: str | Path | None = None) -> dict[str, Figure]:

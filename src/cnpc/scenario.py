@@ -19,6 +19,7 @@ import tomli_w
 from pydantic import Field, ValidationError, model_validator
 
 from cnpc.errors import ScenarioError
+from cnpc.identify import IdentifierSettings
 from cnpc.robot import Disturbance, Integrator, RobotParams
 from cnpc.settings import Settings
 from cnpc.trajectory import Reference, circle, lemniscate, square, waypoints
@@ -130,13 +131,14 @@ class Obstacle(Settings):
 
 
 class Scenario(Settings):
-    """One run: robot, simulation, trajectory, controller and obstacles."""
+    """One run: robot, simulation, trajectory, controller, identifier and obstacles."""
 
     name: str = Field("lemniscate", description="label of the run")
     robot: RobotParams = Field(default_factory=RobotParams)
     simulation: Simulation = Field(default_factory=Simulation)
     trajectory: Trajectory = Field(default_factory=Lemniscate)
     controller: Controller = Field(default_factory=Kanayama)
+    identifier: IdentifierSettings = Field(default_factory=IdentifierSettings)
     obstacles: tuple[Obstacle, ...] = ()
 
     @model_validator(mode="before")
@@ -196,7 +198,7 @@ def _drop_none(value: Any) -> Any:
 
 def _describe(error: dict[str, Any]) -> str:
     """One line for one pydantic error: ``key.path: problem``."""
-    tags = {"lemniscate", "circle", "square", "waypoints", "kanayama"}
+    tags = {"lemniscate", "circle", "square", "waypoints", "kanayama"}  # discriminated-union tags in error paths
     loc = [str(p) for p in error["loc"] if not (isinstance(p, str) and p in tags)]
     kind, ctx, value = error["type"], error.get("ctx") or {}, error.get("input")
     path = ".".join(loc)

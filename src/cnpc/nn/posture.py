@@ -65,7 +65,9 @@ def _rotate(theta: jnp.ndarray, xy: jnp.ndarray) -> jnp.ndarray:
     return jnp.stack([c * xy[0] - s * xy[1], s * xy[0] + c * xy[1]])
 
 
-def raw_inputs(form: str, q_prev: jnp.ndarray, q: jnp.ndarray, tau_prev: jnp.ndarray, tau: jnp.ndarray, ts: float):
+def raw_inputs(
+    form: str, q_prev: jnp.ndarray, q: jnp.ndarray, tau_prev: jnp.ndarray, tau: jnp.ndarray, ts: float
+) -> jnp.ndarray:
     """The form's input vector G(k) before normalisation."""
     if form == "thesis":
         return jnp.concatenate([tau, q])
