@@ -108,3 +108,34 @@ def test_export_refusals_exit_2_and_write_nothing(tmp_path):
     done = cnpc("export", "boebot", "long", cwd=tmp_path)
     assert done.returncode == 2 and "at most 597 samples fit" in done.stderr
     assert not list((tmp_path / "long").glob("*boebot*"))
+
+
+FAST_IDENTIFY = [
+    "--set", "identifier.train_samples=150", "--set", "identifier.test_samples=60",
+    "--set", "identifier.series_epochs=20", "--set", "identifier.parallel_epochs=5",
+    "--set", "identifier.restarts=1",
+]  # fmt: skip
+
+
+def test_identify_writes_identifier_report_and_plots(tmp_path):
+    done = cnpc("identify", str(EXAMPLES / "lemniscate.toml"), *FAST_IDENTIFY, "--out", "ident", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    out = tmp_path / "ident"
+    report = json.loads((out / "identify.json").read_text())
+    assert report["series_parallel"]["epochs"] == 20 and report["parallel"]["epochs"] == 5
+    for key in ("mse_one_step", "mse_parallel", "five_step_error_m"):
+        assert key in report["test"]
+    assert report["thesis"]["parallel"] == 6.9e-6 and report["wall_s"] > 0
+    assert (out / "identifier.npz").is_file()
+    assert {p.name for p in (out / "plots").iterdir()} == {
+        "learning_curves.png", "identifier_train.png", "identifier_test.png"
+    }  # fmt: skip
+    assert "one-step MSE" in done.stdout
+
+
+def test_identify_bad_settings_exit_2(tmp_path):
+    done = cnpc("identify", "--set", "identifier.form=magic", "--out", "x", cwd=tmp_path)
+    assert done.returncode == 2 and "identifier.form" in done.stderr and "Traceback" not in done.stderr
+    done = cnpc("identify", "--set", "identifier.alpha=1.5", "--out", "x", cwd=tmp_path)
+    assert done.returncode == 2 and "identifier.alpha" in done.stderr
+    assert not (tmp_path / "x").exists()

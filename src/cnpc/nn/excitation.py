@@ -22,6 +22,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field, model_validator
 
+from cnpc.geometry import wrap_angle
 from cnpc.robot import Plant, wheel_torques
 from cnpc.settings import Settings
 
@@ -140,8 +141,8 @@ def excite(plant: Plant, samples: int, settings: ExcitationSettings, seed: int) 
         if settings.kind == "setpoints":
             w_target = w_set[k]
             if np.hypot(s[0], s[1]) > settings.radius:  # turn back towards the start
-                bearing = np.arctan2(-s[1], -s[0]) - s[2]
-                w_target = settings.max_turn * np.sin(bearing)
+                bearing = wrap_angle(np.arctan2(-s[1], -s[0]) - s[2])
+                w_target = settings.max_turn * float(np.clip(bearing, -1.0, 1.0))
             dv = settings.gain * (v_set[k] - s[3]) + rng.normal(0.0, settings.dither[0])
             dw = settings.gain * (w_target - s[4]) + rng.normal(0.0, settings.dither[1])
             body = np.array([robot.mass * dv / ts, robot.inertia * dw / ts])

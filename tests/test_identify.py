@@ -1,0 +1,289 @@
+"""The posture identifier: the cell by hand, Appendix D's rule, Jacobians, training, files, cache."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from cnpc._jax import jax, jnp
+from cnpc.identify import (
+    Identifier,
+    IdentifierError,
+    IdentifierSettings,
+    Patterns,
+    _series_epoch,
+    evaluate,
+    initial_model,
+    load_or_train,
+    online_step,
+    select_size,
+    train,
+)
+from cnpc.nn import posture
+from cnpc.nn.elman import ElmanParams, ElmanState, bipolar_sigmoid, elman_step, init_params, zero_state
+from cnpc.nn.excitation import ExcitationSettings, excite
+from cnpc.robot import Disturbance, Plant, RobotParams
+
+PLANT = Plant(RobotParams(), Disturbance(), 0.5)
+FAST = {
+    "train_samples": 200,
+    "test_samples": 100,
+    "series_epochs": 40,
+    "parallel_epochs": 10,
+    "restarts": 1,
+}
+
+
+@pytest.fixture(scope="module")
+def trained():
+    return train(PLANT, IdentifierSettings(**FAST), seed=0)
+
+
+def random_model(form: str, seed: int = 0) -> posture.PostureModel:
+    key = jax.random.PRNGKey(seed)
+    ni = posture.N_INPUTS[form]
+    params = init_params(key, ni, 4, 3, scale=2.0)
+    rng = np.random.default_rng(seed)
+    return posture.PostureModel(
+        params, jnp.asarray(rng.uniform(0.1, 0.9, 4)), jnp.asarray(rng.uniform(0.1, 0.9, 4)),
+        jnp.asarray(rng.normal(0, 0.1, ni)), jnp.asarray(rng.uniform(0.5, 2.0, ni)),
+        jnp.asarray(rng.normal(0, 0.1, 3)), jnp.asarray(rng.uniform(0.01, 0.2, 3)),
+    )  # fmt: skip
+
+
+HISTORY = (np.array([0.10, 0.20, 0.30]), np.array([0.14, 0.22, 0.35]), np.array([0.01, -0.02]))
+
+
+def test_elman_cell_by_hand():
+    rng = np.random.default_rng(4)
+    vh, vc, vb = rng.normal(size=(3, 2)), rng.normal(size=(3, 3)), rng.normal(size=3)
+    w, wb = rng.normal(size=(2, 3)), rng.normal(size=2)
+    alpha, beta = np.array([0.2, 0.5, 0.8]), np.array([0.9, 0.3, 0.1])
+    g, ctx, hid = np.array([0.3, -0.7]), np.array([0.1, 0.2, -0.3]), np.array([0.5, -0.5, 0.25])
+    out, state, net = elman_step(ElmanParams(vh, vc, vb, w, wb), alpha, beta, g, ElmanState(ctx, hid))
+    context = alpha * ctx + beta * hid  # (4.3)
+    net_hand = vh @ g + vc @ context - vb  # (4.4), bias input −1
+    h = 2.0 / (1.0 + np.exp(-net_hand)) - 1.0  # (4.5, 4.6)
+    np.testing.assert_allclose(state.context, context)
+    np.testing.assert_allclose(net, net_hand)
+    np.testing.assert_allclose(state.hidden, h)
+    np.testing.assert_allclose(out, w @ h - wb)  # (4.7, 4.8)
+
+
+def test_bipolar_sigmoid_derivative_is_half_one_minus_h_squared():
+    x = jnp.linspace(-4, 4, 9)
+    h = bipolar_sigmoid(x)
+    np.testing.assert_allclose(jax.vmap(jax.grad(bipolar_sigmoid))(x), 0.5 * (1 - h**2), rtol=1e-12)
+
+
+def test_series_epoch_applies_appendix_d_rule():
+    # One pattern, one update: compare with the δ rules of Appendix D written out by hand.
+    model = random_model("thesis", 3)
+    qp, q, tp = HISTORY
+    tau, q_next = np.array([0.02, 0.01]), np.array([0.2, 0.25, 0.4])
+    data = tuple(jnp.asarray(a)[None] for a in (qp, q, tp, tau, q_next))
+    rate = 0.1
+    vel = jax.tree.map(jnp.zeros_like, model.params)
+    new_params, _, _ = _series_epoch("thesis", 0.5, model, vel, data, rate, 0.0)
+    p = jax.tree.map(np.asarray, model.params)
+    g = (np.concatenate([tau, q]) - np.asarray(model.in_mean)) / np.asarray(model.in_std)
+    context = np.zeros(4)  # first pattern: α·0 + β·0
+    h = np.tanh(0.5 * (p.VH @ g + p.VC @ context - p.Vb))
+    out = p.W @ h - p.Wb
+    delta_k = (q_next - np.asarray(model.out_mean)) / np.asarray(model.out_std) - out  # e = q − q_m
+    delta_h = 0.5 * (1 - h**2) * (p.W.T @ delta_k)
+    np.testing.assert_allclose(new_params.W, p.W + rate * np.outer(delta_k, h), rtol=1e-10)
+    np.testing.assert_allclose(new_params.Wb, p.Wb + rate * delta_k * -1.0, rtol=1e-10)
+    np.testing.assert_allclose(new_params.VH, p.VH + rate * np.outer(delta_h, g), rtol=1e-10)
+    np.testing.assert_allclose(new_params.Vb, p.Vb + rate * delta_h * -1.0, rtol=1e-10)
+    np.testing.assert_allclose(new_params.VC, p.VC, rtol=1e-12)  # h° = 0 at the first pattern
+
+
+poses = st.tuples(st.floats(-2, 2), st.floats(-2, 2), st.floats(-6, 6))
+
+
+@given(poses, poses)
+def test_body_form_target_and_compose_are_inverse(q, q_next):
+    q, q_next = np.array(q), np.array(q_next)
+    raw = posture.raw_target("body", q, q_next)
+    np.testing.assert_allclose(posture.compose("body", q, raw), q_next, atol=1e-12)
+
+
+def test_body_inputs_estimate_the_mean_speeds():
+    q_prev = np.array([0.0, 0.0, 0.0])
+    q = np.array([0.05 * np.cos(0.1), 0.05 * np.sin(0.1), 0.2])  # moved 5 cm along the mean heading 0.1
+    g = posture.raw_inputs("body", q_prev, q, np.array([0.1, 0.2]), np.array([0.3, 0.4]), 0.5)
+    np.testing.assert_allclose(g, [0.3, 0.4, 0.1, 0.2, 0.1, 0.4], atol=1e-12)
+
+
+@pytest.mark.parametrize("form", posture.FORMS)
+def test_thesis_jacobian_matches_autodiff_and_finite_differences(form):
+    model = random_model(form)
+    state = ElmanState(jnp.full(4, 0.1), jnp.full(4, -0.2))
+    qp, q, tp = HISTORY
+    tau = np.array([0.03, -0.01])
+    thesis = np.asarray(posture.thesis_jacobian(form, 0.5, model, state, qp, q, tp, tau))
+    exact = np.asarray(posture.exact_jacobian(form, 0.5, model, state, qp, q, tp, tau))
+    h = 1e-6
+    fd = np.column_stack(
+        [
+            (posture.step(form, 0.5, model, state, qp, q, tp, tau + h * e)[0]
+             - posture.step(form, 0.5, model, state, qp, q, tp, tau - h * e)[0]) / (2 * h)
+            for e in np.eye(2)
+        ]
+    )  # fmt: skip
+    np.testing.assert_allclose(thesis, exact, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(exact, fd, rtol=1e-6, atol=1e-9)
+
+
+def test_n_step_sensitivity_has_what_the_thesis_drops():
+    model = random_model("body")
+    state = zero_state(4)
+    qp, q, tp = HISTORY
+    taus = jnp.asarray(np.random.default_rng(0).uniform(-0.05, 0.05, (5, 2)))
+    full = np.asarray(posture.rollout_jacobian("body", 0.5, model, state, qp, q, tp, taus))
+    assert full.shape == (5, 3, 5, 2)
+    # Causal: q(k+i) does not depend on later torques.
+    for i in range(5):
+        np.testing.assert_allclose(full[i, :, i + 1 :, :], 0.0, atol=1e-14)
+    # The diagonal blocks are the thesis's one-step Jacobians along the rollout ...
+    poses, _ = posture.rollout("body", 0.5, model, state, qp, q, tp, taus)
+    hist_prev, hist, t_prev, st_i = qp, q, tp, state
+    for i in range(5):
+        j = posture.thesis_jacobian("body", 0.5, model, st_i, hist_prev, hist, t_prev, taus[i])
+        np.testing.assert_allclose(full[i, :, i, :], j, rtol=1e-9, atol=1e-12)
+        _, st_i, _ = posture.step("body", 0.5, model, st_i, hist_prev, hist, t_prev, taus[i])
+        hist_prev, hist, t_prev = hist, poses[i], taus[i]
+    # ... and the earlier torques move later poses too: the terms the thesis drops are not zero.
+    assert np.max(np.abs(full[4, :, 0, :])) > 0.1 * np.max(np.abs(full[4, :, 4, :]))
+
+
+def test_excitation_is_seeded_and_bounded():
+    settings = ExcitationSettings()
+    a, b = excite(PLANT, 300, settings, seed=5), excite(PLANT, 300, settings, seed=5)
+    np.testing.assert_array_equal(a.states, b.states)
+    c = excite(PLANT, 300, settings, seed=6)
+    assert not np.allclose(a.states, c.states)
+    assert np.max(np.abs(a.torques)) <= PLANT.robot.max_torque
+    assert np.max(np.abs(a.states[:, 3])) < 0.4  # decision 10: speeds within about 0.35 m/s
+    assert np.max(np.hypot(a.states[:, 0], a.states[:, 1])) < 2.5
+    for kind in ("aprbs", "prbs"):
+        open_loop = excite(PLANT, 100, ExcitationSettings(kind=kind, amplitude=0.002), seed=1)
+        assert np.max(np.abs(open_loop.torques)) <= 0.002
+    assert set(np.unique(np.abs(excite(PLANT, 50, ExcitationSettings(kind="prbs"), 1).torques))) == {0.005}
+
+
+def test_training_learns_and_is_deterministic(trained):
+    ident, report, _ = trained
+    assert report.series_curve[-1] < 0.2 * report.series_curve[0]
+    assert report.parallel_curve.size == FAST["parallel_epochs"]
+    assert report.test["mse_one_step"] < 1e-3
+    summary = report.summary()
+    for key in ("series_parallel", "parallel", "test", "wall_s"):
+        assert key in summary
+    assert set(summary["test"]["five_step_error_m"]) == {"median", "p95"}
+    again, _, _ = train(PLANT, IdentifierSettings(**FAST), seed=0)
+    np.testing.assert_array_equal(np.asarray(again.model.params.W), np.asarray(ident.model.params.W))
+
+
+def test_thesis_form_trains_too():
+    ident, report, _ = train(PLANT, IdentifierSettings(form="thesis", parallel="thesis", **FAST), seed=0)
+    assert ident.form == "thesis" and ident.model.params.VH.shape == (6, 5)
+    assert report.series_curve[-1] < report.series_curve[0]
+
+
+def test_save_load_round_trip(trained, tmp_path):
+    ident, _, data = trained
+    path = ident.save(tmp_path / "ident.npz")
+    loaded = Identifier.load(path, RobotParams(), 0.5)
+    assert loaded.form == ident.form and loaded.meta["seed"] == 0
+    a = evaluate(ident.form, 0.5, ident.model, data["test"])
+    b = evaluate(loaded.form, 0.5, loaded.model, data["test"])
+    assert a == b
+    assert list(tmp_path.iterdir()) == [path]
+
+
+def test_another_robot_is_refused(trained, tmp_path):
+    path = trained[0].save(tmp_path / "ident.npz")
+    with pytest.raises(IdentifierError, match=r"another robot: mass 0\.65 \(trained\) vs 0\.9"):
+        Identifier.load(path, RobotParams(mass=0.9))
+    with pytest.raises(IdentifierError, match=r"Ts = 0\.5 s"):
+        Identifier.load(path, RobotParams(), sample_time=0.25)
+    Identifier.load(path, RobotParams(limit_wheel_speed=True))  # a servo limit is not another robot
+
+
+def test_corrupt_files_are_refused(trained, tmp_path):
+    good = trained[0].save(tmp_path / "good.npz")
+    cases = {
+        "text.npz": b"not an npz at all",
+        "truncated.npz": good.read_bytes()[:200],
+    }
+    for name, content in cases.items():
+        (tmp_path / name).write_bytes(content)
+        with pytest.raises(IdentifierError, match="not a cnpc identifier file"):
+            Identifier.load(tmp_path / name)
+    with np.load(good) as f:
+        arrays = dict(f)
+    arrays["params_W"] = arrays["params_W"][:, :2]
+    np.savez(tmp_path / "shapes.npz", **arrays)
+    with pytest.raises(IdentifierError, match="corrupt identifier file"):
+        Identifier.load(tmp_path / "shapes.npz")
+    arrays = dict(np.load(good))
+    arrays["header"] = np.array(json.dumps({"version": 99, "form": "body"}))
+    np.savez(tmp_path / "version.npz", **arrays)
+    with pytest.raises(IdentifierError, match="unsupported"):
+        Identifier.load(tmp_path / "version.npz")
+    with pytest.raises(IdentifierError, match="no such identifier file"):
+        Identifier.load(tmp_path / "missing.npz")
+
+
+def test_cache_trains_once_and_never_overwrites_a_corrupt_entry(tmp_path, monkeypatch):
+    settings = IdentifierSettings(**FAST)
+    first = load_or_train(PLANT, settings, 0, cache_dir=tmp_path)
+    files = list((tmp_path / "identifiers").iterdir())
+    assert len(files) == 1
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("trained again")
+
+    monkeypatch.setattr("cnpc.identify.train", no_training)
+    second = load_or_train(PLANT, settings, 0, cache_dir=tmp_path)
+    np.testing.assert_array_equal(np.asarray(first.model.params.W), np.asarray(second.model.params.W))
+    files[0].write_bytes(b"garbage")
+    with pytest.raises(IdentifierError):
+        load_or_train(PLANT, settings, 0, cache_dir=tmp_path)
+    assert files[0].read_bytes() == b"garbage"
+
+
+def test_online_step_learns_from_the_new_sample(trained):
+    ident, _, data = trained
+    pat: Patterns = data["test"]
+    k = 20
+    state = zero_state(ident.hidden)
+    args = [jnp.asarray(a[k]) for a in pat.arrays()]
+    model, _, pred_before, j_thesis, j_exact = online_step(ident.form, 0.5, ident.model, state, *args, 0.05)
+    after, _, _ = posture.step(ident.form, 0.5, model, state, *args[:4])
+    assert np.linalg.norm(after - args[4]) < np.linalg.norm(pred_before - args[4])
+    np.testing.assert_allclose(j_thesis, j_exact, rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(np.asarray(ident.model.params.W), np.asarray(trained[0].model.params.W))
+
+
+def test_initial_model_normalises_with_the_training_data():
+    data = Patterns.from_excitation(excite(PLANT, 200, ExcitationSettings(), 0))
+    model = initial_model("body", IdentifierSettings(), data, 0.5, 0)
+    g = jax.vmap(lambda *a: posture.raw_inputs("body", *a, 0.5))(*map(jnp.asarray, data.arrays()[:4]))
+    normalised = (np.asarray(g) - np.asarray(model.in_mean)) / np.asarray(model.in_std)
+    np.testing.assert_allclose(normalised.mean(axis=0), 0.0, atol=1e-10)
+    np.testing.assert_allclose(normalised.std(axis=0), 1.0, rtol=1e-10)
+
+
+def test_size_selection_follows_appendix_g():
+    fast = IdentifierSettings(**{**FAST, "series_epochs": 15, "parallel": "none"})
+    picked = select_size(PLANT, fast, 0, largest=7, tolerance=1e9)
+    assert picked.picked == 7 and len(picked.tried) == 1  # generalises at once: keep the size
+    strict = select_size(PLANT, fast, 0, largest=7, tolerance=0.0)
+    assert strict.picked == 6 and [t["hidden"] for t in strict.tried] == [7, 6]  # stops at J = 6 inputs
