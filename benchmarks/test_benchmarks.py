@@ -57,3 +57,39 @@ def test_cli_run_end_to_end(benchmark, tmp_path):
         )
 
     benchmark.pedantic(cli, rounds=3, iterations=1)
+
+
+@pytest.fixture(scope="module")
+def plant_for_identifier():
+    return Plant(RobotParams(), Disturbance(), 0.5)
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [{}, {"form": "thesis", "train_samples": 125, "parallel": "thesis"}],
+    ids=["default-body-1000", "thesis-125"],
+)
+def test_identifier_training(benchmark, plant_for_identifier, settings):
+    from cnpc.identify import IdentifierSettings, train
+
+    s = IdentifierSettings(**settings)
+    train(plant_for_identifier, s, 0)  # warm-up: jit compilation of every pass
+    benchmark.pedantic(train, args=(plant_for_identifier, s, 0), rounds=2, iterations=1)
+
+
+def test_online_update_and_jacobians(benchmark, plant_for_identifier):
+    from cnpc._jax import jnp
+    from cnpc.identify import IdentifierSettings, online_step, train
+
+    fast = IdentifierSettings(train_samples=200, test_samples=50, series_epochs=20, parallel_epochs=2, restarts=1)
+    ident, _, data = train(plant_for_identifier, fast, 0)
+    args = [jnp.asarray(a[10]) for a in data["test"].arrays()]
+    state = ident.initial_state()
+
+    def update():
+        out = online_step(ident.form, ident.sample_time, ident.model, state, *args, 0.01)
+        out[-1].block_until_ready()
+        return out
+
+    update()
+    benchmark(update)
