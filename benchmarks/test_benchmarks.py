@@ -78,18 +78,11 @@ def test_identifier_training(benchmark, plant_for_identifier, settings):
 
 
 def test_online_update_and_jacobians(benchmark, plant_for_identifier):
-    from cnpc._jax import jnp
-    from cnpc.identify import IdentifierSettings, online_step, train
+    from cnpc.identify import IdentifierSettings, OnlineLearner, train
 
     fast = IdentifierSettings(train_samples=200, test_samples=50, series_epochs=20, parallel_epochs=2, restarts=1)
     ident, _, data = train(plant_for_identifier, fast, 0)
-    args = [jnp.asarray(a[10]) for a in data["test"].arrays()]
-    state = ident.initial_state()
-
-    def update():
-        out = online_step(ident.form, ident.sample_time, ident.model, state, *args, 0.01)
-        out[-1].block_until_ready()
-        return out
-
-    update()
-    benchmark(update)
+    history = np.concatenate([a[10] for a in data["test"].arrays()])
+    learner = OnlineLearner(ident, 0.01)
+    params, state = learner.pack(ident.model, ident.initial_state())
+    benchmark(learner.step, params, state, history)

@@ -272,6 +272,28 @@ def test_online_step_learns_from_the_new_sample(trained):
     np.testing.assert_array_equal(np.asarray(ident.model.params.W), np.asarray(trained[0].model.params.W))
 
 
+@pytest.mark.parametrize("form", posture.FORMS)
+def test_numpy_online_learner_matches_the_jax_step(trained, form):
+    from cnpc.identify import OnlineLearner
+
+    ident, _, data = trained
+    if form == "thesis":
+        ident = Identifier("thesis", random_model("thesis", 1), 0.5, RobotParams())
+    arrays = [a[20] for a in data["test"].arrays()]
+    state = ElmanState(jnp.full(ident.hidden, 0.1), jnp.full(ident.hidden, -0.2))
+    model, new_state, pred, j_t, j_e = online_step(ident.form, 0.5, ident.model, state, *map(jnp.asarray, arrays), 0.05)
+    learner = OnlineLearner(ident, 0.05)
+    params, np_state = learner.pack(ident.model, state)
+    p2, s2, pred2, j2 = learner.step(params, np_state, np.concatenate(arrays))
+    for a, b in zip(p2, model.params, strict=True):
+        np.testing.assert_allclose(a, np.asarray(b), rtol=1e-10, atol=1e-14)
+    for a, b in zip(s2, new_state, strict=True):
+        np.testing.assert_allclose(a, np.asarray(b), rtol=1e-12)
+    np.testing.assert_allclose(pred2, np.asarray(pred), rtol=1e-12)
+    np.testing.assert_allclose(j2, np.asarray(j_t), rtol=1e-9, atol=1e-14)
+    np.testing.assert_allclose(j2, np.asarray(j_e), rtol=1e-9, atol=1e-14)
+
+
 def test_initial_model_normalises_with_the_training_data():
     data = Patterns.from_excitation(excite(PLANT, 200, ExcitationSettings(), 0))
     model = initial_model("body", IdentifierSettings(), data, 0.5, 0)
