@@ -16,8 +16,9 @@ signal on each wheel's torque (random levels held for random durations) and
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field, model_validator
@@ -96,7 +97,7 @@ class Excitation:
         return int(self.torques.shape[0])
 
 
-def _levels(rng: np.random.Generator, samples: int, hold: tuple[int, int], draw: callable) -> np.ndarray:
+def _levels(rng: np.random.Generator, samples: int, hold: tuple[int, int], draw: Callable[[], Any]) -> np.ndarray:
     """A piecewise-constant sequence: values from ``draw()`` held for random durations."""
     out, k = [], 0
     while k < samples:
