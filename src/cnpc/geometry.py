@@ -22,6 +22,24 @@ def wrap_angle(angle: np.ndarray) -> np.ndarray:
     return np.where(wrapped == -np.pi, np.pi, wrapped)
 
 
+def mean_body_speeds(q_prev: np.ndarray, q: np.ndarray, sample_time: float) -> tuple[float, float]:
+    """Mean linear and angular speed over the last sample, from two poses ``(3,)``.
+
+    ``v̂ = (Δp · [cos θ̄, sin θ̄]) / Ts`` with θ̄ the mean heading and
+    ``ŵ = Δθ / Ts`` (Δθ wrapped), the speed estimate of the Kanayama
+    controller and of the identifier's body form.
+
+    Examples
+    --------
+    >>> mean_body_speeds(np.zeros(3), np.array([0.05, 0.0, 0.0]), 0.5)
+    (0.1, 0.0)
+    """
+    dx, dy = q[0] - q_prev[0], q[1] - q_prev[1]
+    dth = float(wrap_angle(q[2] - q_prev[2]))
+    heading = q_prev[2] + 0.5 * dth
+    return float((dx * np.cos(heading) + dy * np.sin(heading)) / sample_time), dth / sample_time
+
+
 def footprint(pose: np.ndarray, length: float, width: float) -> np.ndarray:
     """The robot's rectangular footprint at ``pose``, centred on the axle's midpoint.
 

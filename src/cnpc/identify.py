@@ -475,6 +475,8 @@ class OnlineLearner:
         if self.form == "thesis":
             raw = np.array([tau[0], tau[1], q[0], q[1], q[2]])
         else:
+            # posture.raw_inputs written out (θ unwrapped, as in the JAX form; no helper call on
+            # this path: it runs every sample and its budget is 50 µs).
             dx, dy, dth = q[0] - q_prev[0], q[1] - q_prev[1], q[2] - q_prev[2]
             heading = q_prev[2] + 0.5 * dth
             v_hat = (dx * np.cos(heading) + dy * np.sin(heading)) / self.ts

@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from cnpc.control.base import robot_frame_error
-from cnpc.geometry import wrap_angle
+from cnpc.geometry import mean_body_speeds
 from cnpc.robot import RobotParams, body_torques, wheel_torques
 from cnpc.trajectory import Reference
 
@@ -125,9 +125,7 @@ class KanayamaController:
         if not state.started:
             return np.zeros(2)
         ts = self.sample_time
-        d = pose - state.last_pose
-        heading = state.last_pose[2] + 0.5 * wrap_angle(d[2])
-        mean = np.array([d[0] * np.cos(heading) + d[1] * np.sin(heading), wrap_angle(d[2])]) / ts
+        mean = np.array(mean_body_speeds(state.last_pose, pose, ts))
         accel = body_torques(state.last_torques, self.robot) / [self.robot.mass, self.robot.inertia]
         return mean + 0.5 * ts * accel
 
