@@ -113,6 +113,12 @@ def _print_metrics(console: Console, metrics: dict[str, Any], title: str) -> Non
         console.print(corners)
 
 
+def _progress(console: Console) -> Progress:
+    """The progress bar of the long commands (transient: it leaves the table behind)."""
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    return Progress(*columns, console=console, transient=True)
+
+
 def _run(args: argparse.Namespace, console: Console) -> None:
     from cnpc.output import check_target
     from cnpc.pipeline import run
@@ -122,8 +128,7 @@ def _run(args: argparse.Namespace, console: Console) -> None:
     out = Path(args.out) if args.out else Path("results") / scenario.name
     check_target(out)  # before the run, not after it
     samples = scenario.reference().samples
-    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
-    with Progress(*columns, console=console, transient=True) as progress:
+    with _progress(console) as progress:
         task = progress.add_task(f"{scenario.name}: simulating", total=samples)
         result = run(scenario, progress=lambda done: progress.update(task, completed=done))
         progress.update(task, description=f"{scenario.name}: writing results")
@@ -166,8 +171,7 @@ def _identify(args: argparse.Namespace, console: Console) -> None:
     out = Path(args.out) if args.out else Path("results") / f"{scenario.name}-identifier"
     check_target(out)
     settings = scenario.identifier
-    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
-    with Progress(*columns, console=console, transient=True) as progress:
+    with _progress(console) as progress:
         tasks = {
             "series-parallel": progress.add_task("series-parallel", total=settings.series_epochs),
             "parallel": progress.add_task("parallel", total=settings.parallel_epochs),

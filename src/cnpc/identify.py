@@ -38,7 +38,7 @@ from pydantic import Field
 from cnpc._jax import jax, jnp
 from cnpc.errors import CnpcError
 from cnpc.nn import posture
-from cnpc.nn.elman import ElmanParams, ElmanState, elman_step, init_params, zero_state
+from cnpc.nn.elman import ElmanParams, ElmanState, init_params, zero_state
 from cnpc.nn.excitation import Excitation, ExcitationSettings, excite
 from cnpc.robot import Plant, RobotParams
 from cnpc.settings import Settings
@@ -193,8 +193,7 @@ def _series_epoch(form: str, ts: float, model, velocity, data, rate: float, mome
     def loss(params, state, pattern):
         q_prev, q, tau_prev, tau, q_next = pattern
         m = model._replace(params=params)
-        g = (posture.raw_inputs(form, q_prev, q, tau_prev, tau, ts) - m.in_mean) / m.in_std
-        out, new_state, _ = elman_step(params, m.alpha, m.beta, g, state)
+        out, new_state, _ = posture.normalised_output(form, ts, m, state, q_prev, q, tau_prev, tau)
         err = out - _normalised_target(form, m, q, q_next)
         pred = posture.compose(form, q, out * m.out_std + m.out_mean)
         return 0.5 * jnp.sum(err**2), (new_state, pred)
@@ -210,19 +209,23 @@ def _series_epoch(form: str, ts: float, model, velocity, data, rate: float, mome
     return params, velocity, _pose_mse(preds, data[4])
 
 
+def _one_step_pose_loss(form: str, ts: float, model, params, state, q_prev, q, tau_prev, tau, q_next):
+    """½‖(q_m(k+1) − q(k+1)) / pose_scale‖² with ``params`` in ``model``; aux: (prediction, next state)."""
+    m = model._replace(params=params)
+    pred, new_state, _ = posture.step(form, ts, m, state, q_prev, q, tau_prev, tau)
+    return 0.5 * jnp.sum(((pred - q_next) / posture.pose_scale(m)) ** 2), (pred, new_state)
+
+
 @partial(jax.jit, static_argnums=(0, 1))
 def _thesis_parallel_epoch(form: str, ts: float, model, velocity, data, rate: float, momentum: float):
     """The thesis's parallel stage: a free run, one-step back-propagation at each sample."""
 
-    def loss(params, state, q_prev, q, tau_prev, tau, q_next_true):
-        m = model._replace(params=params)
-        pred, new_state, _ = posture.step(form, ts, m, state, q_prev, q, tau_prev, tau)
-        return 0.5 * jnp.sum(((pred - q_next_true) / posture.pose_scale(m)) ** 2), (new_state, pred)
+    loss = partial(_one_step_pose_loss, form, ts, model)
 
     def body(carry, pattern):
         params, vel, state, q_prev, q = carry
         _, _, tau_prev, tau, q_next = pattern
-        (_, (new_state, pred)), grads = jax.value_and_grad(loss, has_aux=True)(
+        (_, (pred, new_state)), grads = jax.value_and_grad(loss, has_aux=True)(
             params, state, q_prev, q, tau_prev, tau, q_next
         )
         params, vel = _sgd(params, vel, grads, rate, momentum)
@@ -262,14 +265,14 @@ def _window_epoch(form: str, ts: float, window: int, model, velocity, data, stat
         st = jax.tree.map(lambda a: a[s], states)
         taus = jax.lax.dynamic_slice_in_dim(tau, s, window)
         pred = posture.rollout(form, ts, m, st, q_prev[s], q[s], tau_prev[s], taus)[0]
-        true = jax.lax.dynamic_slice_in_dim(q_next, s, window)
-        return 0.5 * jnp.mean(jnp.sum(((pred - true) / posture.pose_scale(m)) ** 2, axis=-1)), pred
+        err = pred - jax.lax.dynamic_slice_in_dim(q_next, s, window)
+        return 0.5 * jnp.mean(jnp.sum((err / posture.pose_scale(m)) ** 2, axis=-1)), jnp.sum(err**2, axis=-1)
 
     def body(carry, s):
         params, vel = carry
-        (_, pred), grads = jax.value_and_grad(loss, has_aux=True)(params, s)
+        (_, sq_err), grads = jax.value_and_grad(loss, has_aux=True)(params, s)
         params, vel = _sgd(params, vel, grads, rate, momentum)
-        return (params, vel), jnp.sum((pred - jax.lax.dynamic_slice_in_dim(q_next, s, window)) ** 2, axis=-1)
+        return (params, vel), sq_err
 
     (params, velocity), errors = jax.lax.scan(body, (model.params, velocity), starts)
     return params, velocity, jnp.mean(errors)
@@ -423,12 +426,10 @@ def online_step(
     updated model at the next sample's history.
     """
 
-    def loss(params):
-        m = model._replace(params=params)
-        pred, new_state, _ = posture.step(form, ts, m, state, q_prev, q, tau_prev, tau)
-        return 0.5 * jnp.sum(((pred - q_next) / posture.pose_scale(m)) ** 2), (pred, new_state)
-
-    (_, (pred, new_state)), grads = jax.value_and_grad(loss, has_aux=True)(model.params)
+    loss = partial(_one_step_pose_loss, form, ts, model)
+    (_, (pred, new_state)), grads = jax.value_and_grad(loss, has_aux=True)(
+        model.params, state, q_prev, q, tau_prev, tau, q_next
+    )
     params = jax.tree.map(lambda p, g: p - rate * g, model.params, grads)
     model = model._replace(params=params)
     j_thesis = posture.thesis_jacobian(form, ts, model, new_state, q, q_next, tau, tau)
@@ -613,6 +614,12 @@ def predictions(
     return np.asarray(one_step), np.asarray(windows), np.asarray(free)
 
 
+def _window_errors(windows: np.ndarray, patterns: Patterns) -> np.ndarray:
+    """Pose errors (S, N, 3) of windowed free runs (S, N, 3) against the measured poses."""
+    n = windows.shape[1]
+    return windows - np.stack([patterns.q_next[s : s + n] for s in range(windows.shape[0])])
+
+
 def evaluate(form: str, ts: float, model: posture.PostureModel, patterns: Patterns, window: int = 5) -> dict[str, Any]:
     """Validation figures on a data set (§4.3.5): one step, N-step windows, a whole free run.
 
@@ -624,8 +631,7 @@ def evaluate(form: str, ts: float, model: posture.PostureModel, patterns: Patter
     window's last step).
     """
     one_step, windows, free = predictions(form, ts, model, patterns, window)
-    true = np.stack([patterns.q_next[s : s + window] for s in range(windows.shape[0])])
-    err = windows - true
+    err = _window_errors(windows, patterns)
     last = np.hypot(err[:, -1, 0], err[:, -1, 1])
     return {
         "mse_one_step": float(np.mean(np.sum((one_step - patterns.q_next) ** 2, axis=-1))),
@@ -711,8 +717,7 @@ def train(
     best_mse, best_params, scale = np.inf, model.params, 1.0
     if epochs:
         _, windows, _ = predictions(form, ts, model, train_data, settings.window)
-        true = np.stack([train_data.q_next[s : s + settings.window] for s in range(windows.shape[0])])
-        best_mse = float(np.mean(np.sum((windows - true) ** 2, axis=-1)))
+        best_mse = float(np.mean(np.sum(_window_errors(windows, train_data) ** 2, axis=-1)))
     for epoch in range(epochs):
         rate = scale * annealed(settings.parallel_rate, epoch, epochs)
         if settings.parallel == "thesis":

@@ -92,6 +92,21 @@ def compose(form: str, q: jnp.ndarray, raw_out: jnp.ndarray) -> jnp.ndarray:
     return jnp.concatenate([q[:2] + _rotate(q[2], raw_out[:2]), q[2:] + raw_out[2:]])
 
 
+def normalised_output(
+    form: str,
+    ts: float,
+    model: PostureModel,
+    state: ElmanState,
+    q_prev: jnp.ndarray,
+    q: jnp.ndarray,
+    tau_prev: jnp.ndarray,
+    tau: jnp.ndarray,
+) -> tuple[jnp.ndarray, ElmanState, jnp.ndarray]:
+    """The cell on the normalised inputs: normalised output O(k), next recurrent state, hidden net inputs."""
+    g = (raw_inputs(form, q_prev, q, tau_prev, tau, ts) - model.in_mean) / model.in_std
+    return elman_step(model.params, model.alpha, model.beta, g, state)
+
+
 def step(
     form: str,
     ts: float,
@@ -103,8 +118,7 @@ def step(
     tau: jnp.ndarray,
 ) -> tuple[jnp.ndarray, ElmanState, jnp.ndarray]:
     """One sample: q_m(k+1), the next recurrent state, and the hidden net inputs."""
-    g = (raw_inputs(form, q_prev, q, tau_prev, tau, ts) - model.in_mean) / model.in_std
-    out, new_state, net = elman_step(model.params, model.alpha, model.beta, g, state)
+    out, new_state, net = normalised_output(form, ts, model, state, q_prev, q, tau_prev, tau)
     return compose(form, q, out * model.out_std + model.out_mean), new_state, net
 
 
