@@ -36,7 +36,7 @@ def test_run_example_with_override_and_out(tmp_path):
 
 
 BAD = [
-    (["--set", "robot.mass=-1"], "robot.mass: must be > 0"),
+    (["--set", "robot.mass=-1"], "robot.mass: must be >= 0.001"),
     (["--set", "robot.inertia=nan"], "robot.inertia: must be a finite number"),
     (["--set", "robot.wheel_radius=0"], "robot.wheel_radius"),
     (["--set", "simulation.sample_time=-0.5"], "simulation.sample_time"),
@@ -125,7 +125,7 @@ def test_identify_writes_identifier_report_and_plots(tmp_path):
     assert report["series_parallel"]["epochs"] == 20 and report["parallel"]["epochs"] == 5
     for key in ("mse_one_step", "mse_parallel", "five_step_error_m"):
         assert key in report["test"]
-    assert report["thesis"]["parallel"] == 6.9e-6 and report["wall_s"] > 0
+    assert report["thesis"]["parallel"] == 6.9e-6 and report["timing"]["wall_s"] > 0
     assert (out / "identifier.npz").is_file()
     assert {p.name for p in (out / "plots").iterdir()} == {
         "learning_curves.png", "identifier_train.png", "identifier_test.png"

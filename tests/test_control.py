@@ -5,10 +5,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cnpc.control import Controller, KanayamaController, build_controller, inverse_dynamics, robot_frame_error
+from cnpc.control import (
+    Controller,
+    KanayamaController,
+    KanayamaSettings,
+    build_controller,
+    inverse_dynamics,
+    robot_frame_error,
+)
 from cnpc.pipeline import build_plant
 from cnpc.robot import Disturbance, Plant, RobotParams
-from cnpc.scenario import Kanayama, load_scenario
+from cnpc.scenario import load_scenario
 from cnpc.simulate import simulate
 from cnpc.trajectory import circle, lemniscate, square
 
@@ -76,7 +83,7 @@ def test_robot_frame_error_is_3_37():
 
 
 def test_kanayama_law_by_hand():
-    settings = Kanayama(kx=2.0, ky=10.0, ktheta=3.0)
+    settings = KanayamaSettings(kx=2.0, ky=10.0, ktheta=3.0)
     ctrl = KanayamaController(settings, ROBOT, 0.5)
     ref = circle()
     pose = ref.pose[0] + [0.0, -0.1, 0.2]  # robot at (1, -0.1) facing π/2 + 0.2
@@ -103,7 +110,7 @@ def test_inverse_dynamics_saturates_each_wheel():
 
 def test_speed_estimate_is_exact_without_disturbance():
     plant = Plant(ROBOT, Disturbance(amplitude=0.0), 0.5)
-    ctrl = KanayamaController(Kanayama(), ROBOT, 0.5)
+    ctrl = KanayamaController(KanayamaSettings(), ROBOT, 0.5)
     ref = lemniscate()
     state = plant.initial_state(ref.pose[0])
     cstate = ctrl.reset(ref, state[:3])
@@ -119,7 +126,7 @@ def test_starting_at_rest_on_a_straight_reference_converges_onto_it():
     # one sample (half the reference's step), then the error decays (hand-checked run).
     plant = Plant(ROBOT, Disturbance(amplitude=0.0), 0.5)
     ref = square(samples=16)
-    ctrl = KanayamaController(Kanayama(), ROBOT, 0.5)
+    ctrl = KanayamaController(KanayamaSettings(), ROBOT, 0.5)
     result = simulate(plant, ctrl, ref, ref.pose[0])
     error = np.hypot(*(result.pose[:, :2] - ref.pose[:, :2]).T)
     assert error[1] == pytest.approx(0.03125)

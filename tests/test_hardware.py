@@ -12,7 +12,6 @@ from cnpc.hardware import (
     ExportError,
     ServoCurve,
     duration_argument,
-    export_run,
     fit_servo_curve,
     pbasic_program,
     pulses_per_sample,
@@ -130,7 +129,7 @@ def test_program_is_well_formed_pbasic():
 
 def test_export_run_writes_program_table_and_plot(tmp_path):
     run_dir = cnpc.run({"trajectory": {"kind": "square"}, "robot": {"limit_wheel_speed": True}}).save(tmp_path / "sq")
-    done = export_run(run_dir)
+    done = cnpc.export_boebot(run_dir)
     assert done.program == run_dir / "boebot.bs2"
     assert done.table.samples == 65 and done.table.clamped_count == 0
     header, *rows = done.table_csv.read_text().splitlines()
@@ -138,29 +137,29 @@ def test_export_run_writes_program_table_and_plot(tmp_path):
     assert done.plot.read_bytes()[:4] == b"\x89PNG"
     # Fig. 7.21's trend: moving forward, the right duration sits above 750 and the left below.
     assert np.median(done.table.duration[:, 0]) > 770 and np.median(done.table.duration[:, 1]) < 730
-    export_run(run_dir)  # replacing its own files is fine
+    cnpc.export_boebot(run_dir)  # replacing its own files is fine
 
 
 def test_export_refuses_bad_folders_and_foreign_files(tmp_path):
     with pytest.raises(ExportError, match="no such results folder"):
-        export_run(tmp_path / "nothing")
+        cnpc.export_boebot(tmp_path / "nothing")
     with pytest.raises(ExportError, match="not a cnpc results folder"):
-        export_run(tmp_path)
+        cnpc.export_boebot(tmp_path)
     run_dir = cnpc.run({"simulation": {"samples": 10}}).save(tmp_path / "run")
     mine = tmp_path / "mine.bs2"
     mine.write_text("' my own program\n")
     with pytest.raises(ExportError, match="not written by cnpc"):
-        export_run(run_dir, mine)
+        cnpc.export_boebot(run_dir, mine)
     assert mine.read_text() == "' my own program\n"
     with pytest.raises(ExportError, match=r"must end in \.bs2"):
-        export_run(run_dir, tmp_path / "x.txt")
+        cnpc.export_boebot(run_dir, tmp_path / "x.txt")
     (run_dir / "trajectory.csv").write_text("garbage\n1,2\n")
     with pytest.raises(ExportError, match=r"trajectory\.csv"):
-        export_run(run_dir)
+        cnpc.export_boebot(run_dir)
 
 
 def test_export_of_a_long_run_writes_nothing(tmp_path):
     run_dir = cnpc.run({"simulation": {"samples": 600}}).save(tmp_path / "long")
     with pytest.raises(ExportError, match="at most 597 samples fit"):
-        export_run(run_dir)
+        cnpc.export_boebot(run_dir)
     assert not list(run_dir.glob("boebot.*")) and not list(run_dir.glob(".boebot*"))

@@ -15,7 +15,6 @@ from cnpc.identify import (
     IdentifierError,
     IdentifierSettings,
     Patterns,
-    _series_epoch,
     evaluate,
     initial_model,
     load_or_train,
@@ -23,6 +22,7 @@ from cnpc.identify import (
     select_size,
     train,
 )
+from cnpc.identify.series import series_epoch
 from cnpc.nn import posture
 from cnpc.nn.elman import ElmanParams, ElmanState, bipolar_sigmoid, elman_step, init_params, zero_state
 from cnpc.nn.excitation import ExcitationSettings, excite
@@ -43,9 +43,9 @@ def trained():
     return train(PLANT, IdentifierSettings(**FAST), seed=0)
 
 
-def random_model(form: str, seed: int = 0) -> posture.PostureModel:
+def random_model(form: posture.Form, seed: int = 0) -> posture.PostureModel:
     key = jax.random.PRNGKey(seed)
-    ni = posture.N_INPUTS[form]
+    ni = form.n_inputs
     params = init_params(key, ni, 4, 3, scale=2.0)
     rng = np.random.default_rng(seed)
     return posture.PostureModel(
@@ -82,13 +82,13 @@ def test_bipolar_sigmoid_derivative_is_half_one_minus_h_squared():
 
 def test_series_epoch_applies_appendix_d_rule():
     # One pattern, one update: compare with the δ rules of Appendix D written out by hand.
-    model = random_model("thesis", 3)
+    model = random_model(posture.THESIS, 3)
     qp, q, tp = HISTORY
     tau, q_next = np.array([0.02, 0.01]), np.array([0.2, 0.25, 0.4])
     data = tuple(jnp.asarray(a)[None] for a in (qp, q, tp, tau, q_next))
     rate = 0.1
     vel = jax.tree.map(jnp.zeros_like, model.params)
-    new_params, _, _ = _series_epoch("thesis", 0.5, model, vel, data, rate, 0.0)
+    new_params, _, _ = series_epoch(posture.THESIS, 0.5, model, vel, data, rate, 0.0)
     p = jax.tree.map(np.asarray, model.params)
     g = (np.concatenate([tau, q]) - np.asarray(model.in_mean)) / np.asarray(model.in_std)
     context = np.zeros(4)  # first pattern: α·0 + β·0
@@ -109,18 +109,18 @@ poses = st.tuples(st.floats(-2, 2), st.floats(-2, 2), st.floats(-6, 6))
 @given(poses, poses)
 def test_body_form_target_and_compose_are_inverse(q, q_next):
     q, q_next = np.array(q), np.array(q_next)
-    raw = posture.raw_target("body", q, q_next)
-    np.testing.assert_allclose(posture.compose("body", q, raw), q_next, atol=1e-12)
+    raw = posture.BODY.raw_target(q, q_next)
+    np.testing.assert_allclose(posture.BODY.compose(q, raw), q_next, atol=1e-12)
 
 
 def test_body_inputs_estimate_the_mean_speeds():
     q_prev = np.array([0.0, 0.0, 0.0])
     q = np.array([0.05 * np.cos(0.1), 0.05 * np.sin(0.1), 0.2])  # moved 5 cm along the mean heading 0.1
-    g = posture.raw_inputs("body", q_prev, q, np.array([0.1, 0.2]), np.array([0.3, 0.4]), 0.5)
+    g = posture.BODY.raw_inputs(q_prev, q, np.array([0.1, 0.2]), np.array([0.3, 0.4]), 0.5)
     np.testing.assert_allclose(g, [0.3, 0.4, 0.1, 0.2, 0.1, 0.4], atol=1e-12)
 
 
-@pytest.mark.parametrize("form", posture.FORMS)
+@pytest.mark.parametrize("form", posture.FORMS.values(), ids=str)
 def test_thesis_jacobian_matches_autodiff_and_finite_differences(form):
     model = random_model(form)
     state = ElmanState(jnp.full(4, 0.1), jnp.full(4, -0.2))
@@ -141,22 +141,22 @@ def test_thesis_jacobian_matches_autodiff_and_finite_differences(form):
 
 
 def test_n_step_sensitivity_has_what_the_thesis_drops():
-    model = random_model("body")
+    model = random_model(posture.BODY)
     state = zero_state(4)
     qp, q, tp = HISTORY
     taus = jnp.asarray(np.random.default_rng(0).uniform(-0.05, 0.05, (5, 2)))
-    full = np.asarray(posture.rollout_jacobian("body", 0.5, model, state, qp, q, tp, taus))
+    full = np.asarray(posture.rollout_jacobian(posture.BODY, 0.5, model, state, qp, q, tp, taus))
     assert full.shape == (5, 3, 5, 2)
     # Causal: q(k+i) does not depend on later torques.
     for i in range(5):
         np.testing.assert_allclose(full[i, :, i + 1 :, :], 0.0, atol=1e-14)
     # The diagonal blocks are the thesis's one-step Jacobians along the rollout ...
-    poses, _ = posture.rollout("body", 0.5, model, state, qp, q, tp, taus)
+    poses, _ = posture.rollout(posture.BODY, 0.5, model, state, qp, q, tp, taus)
     hist_prev, hist, t_prev, st_i = qp, q, tp, state
     for i in range(5):
-        j = posture.thesis_jacobian("body", 0.5, model, st_i, hist_prev, hist, t_prev, taus[i])
+        j = posture.thesis_jacobian(posture.BODY, 0.5, model, st_i, hist_prev, hist, t_prev, taus[i])
         np.testing.assert_allclose(full[i, :, i, :], j, rtol=1e-9, atol=1e-12)
-        _, st_i, _ = posture.step("body", 0.5, model, st_i, hist_prev, hist, t_prev, taus[i])
+        _, st_i, _ = posture.step(posture.BODY, 0.5, model, st_i, hist_prev, hist, t_prev, taus[i])
         hist_prev, hist, t_prev = hist, poses[i], taus[i]
     # ... and the earlier torques move later poses too: the terms the thesis drops are not zero.
     assert np.max(np.abs(full[4, :, 0, :])) > 0.1 * np.max(np.abs(full[4, :, 4, :]))
@@ -183,7 +183,7 @@ def test_training_learns_and_is_deterministic(trained):
     assert report.parallel_curve.size == FAST["parallel_epochs"]
     assert report.test["mse_one_step"] < 1e-3
     summary = report.summary()
-    for key in ("series_parallel", "parallel", "test", "wall_s"):
+    for key in ("series_parallel", "parallel", "test", "timing"):
         assert key in summary
     assert set(summary["test"]["five_step_error_m"]) == {"median", "p95"}
     again, _, _ = train(PLANT, IdentifierSettings(**FAST), seed=0)
@@ -192,7 +192,7 @@ def test_training_learns_and_is_deterministic(trained):
 
 def test_thesis_form_trains_too():
     ident, report, _ = train(PLANT, IdentifierSettings(form="thesis", parallel="thesis", **FAST), seed=0)
-    assert ident.form == "thesis" and ident.model.params.VH.shape == (6, 5)
+    assert ident.form is posture.THESIS and ident.model.params.VH.shape == (6, 5)
     assert report.series_curve[-1] < report.series_curve[0]
 
 
@@ -250,7 +250,7 @@ def test_cache_trains_once_and_never_overwrites_a_corrupt_entry(tmp_path, monkey
     def no_training(*args, **kwargs):
         raise AssertionError("trained again")
 
-    monkeypatch.setattr("cnpc.identify.train", no_training)
+    monkeypatch.setattr("cnpc.identify.cache.train", no_training)
     second = load_or_train(PLANT, settings, 0, cache_dir=tmp_path)
     np.testing.assert_array_equal(np.asarray(first.model.params.W), np.asarray(second.model.params.W))
     files[0].write_bytes(b"garbage")
@@ -272,13 +272,13 @@ def test_online_step_learns_from_the_new_sample(trained):
     np.testing.assert_array_equal(np.asarray(ident.model.params.W), np.asarray(trained[0].model.params.W))
 
 
-@pytest.mark.parametrize("form", posture.FORMS)
+@pytest.mark.parametrize("form", posture.FORMS.values(), ids=str)
 def test_numpy_online_learner_matches_the_jax_step(trained, form):
     from cnpc.identify import OnlineLearner
 
     ident, _, data = trained
-    if form == "thesis":
-        ident = Identifier("thesis", random_model("thesis", 1), 0.5, RobotParams())
+    if form is posture.THESIS:
+        ident = Identifier(posture.THESIS, random_model(posture.THESIS, 1), 0.5, RobotParams())
     arrays = [a[20] for a in data["test"].arrays()]
     state = ElmanState(jnp.full(ident.hidden, 0.1), jnp.full(ident.hidden, -0.2))
     model, new_state, pred, j_t, j_e = online_step(ident.form, 0.5, ident.model, state, *map(jnp.asarray, arrays), 0.05)
@@ -296,8 +296,8 @@ def test_numpy_online_learner_matches_the_jax_step(trained, form):
 
 def test_initial_model_normalises_with_the_training_data():
     data = Patterns.from_excitation(excite(PLANT, 200, ExcitationSettings(), 0))
-    model = initial_model("body", IdentifierSettings(), data, 0.5, 0)
-    g = jax.vmap(lambda *a: posture.raw_inputs("body", *a, 0.5))(*map(jnp.asarray, data.arrays()[:4]))
+    model = initial_model(IdentifierSettings(), data, 0.5, 0)
+    g = jax.vmap(lambda *a: posture.BODY.raw_inputs(*a, 0.5))(*map(jnp.asarray, data.arrays()[:4]))
     normalised = (np.asarray(g) - np.asarray(model.in_mean)) / np.asarray(model.in_std)
     np.testing.assert_allclose(normalised.mean(axis=0), 0.0, atol=1e-10)
     np.testing.assert_allclose(normalised.std(axis=0), 1.0, rtol=1e-10)

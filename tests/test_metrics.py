@@ -5,11 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cnpc.geometry import box, footprint, polygon_distance, polygons_overlap, wrap_angle
+from cnpc.geometry import Obstacle, box, footprint, polygon_distance, polygons_overlap, wrap_angle
 from cnpc.metrics import compute_metrics, obstacle_metrics, world_errors
+from cnpc.record import RunResult
 from cnpc.robot import RobotParams
-from cnpc.scenario import Obstacle
-from cnpc.simulate import RunResult
 from cnpc.trajectory import Reference
 
 
@@ -71,7 +70,7 @@ def test_peaks_energy_and_smoothness():
 
 def test_collisions_and_clearance_by_hand():
     robot = RobotParams()  # 0.12 long, 0.14 wide
-    obstacle = Obstacle(center=(1.0, 0.0), size=(0.2, 0.2))
+    obstacle = Obstacle.box((1.0, 0.0), (0.2, 0.2))
     # Robot's front edge at x = 0.06 + 0.5; box's left edge at 0.9: 0.34 m apart.
     far = obstacle_metrics(np.array([[0.5, 0.0, 0.0]]), robot, (obstacle,))
     assert far == {"collisions": 0, "min_clearance": pytest.approx(0.34)}
@@ -83,7 +82,7 @@ def test_collisions_and_clearance_by_hand():
 
 def test_rotated_footprint_is_used():
     robot = RobotParams()
-    obstacle = Obstacle(center=(0.0, 0.125), size=(0.1, 0.1))  # bottom edge at y = 0.075
+    obstacle = Obstacle.box((0.0, 0.125), (0.1, 0.1))  # bottom edge at y = 0.075
     # Facing x, the footprint reaches y = 0.07; facing y it reaches 0.06.
     facing_x = obstacle_metrics(np.array([[0.0, 0.0, 0.0]]), robot, (obstacle,))
     assert facing_x == {"collisions": 0, "min_clearance": pytest.approx(0.005)}

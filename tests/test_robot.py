@@ -190,7 +190,7 @@ def test_controllability_is_lost_when_the_reference_stops():
 
 
 def test_robot_params_are_validated():
-    with pytest.raises(ValueError, match="greater than 0"):
+    with pytest.raises(ValueError, match=r"greater than or equal to 0\.001"):
         RobotParams(mass=0.0)
     with pytest.raises(ValueError, match="finite"):
         RobotParams(inertia=float("nan"))

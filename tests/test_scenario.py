@@ -77,8 +77,8 @@ def test_resolved_scenario_round_trips(tmp_path):
 
 
 BAD = [
-    ({"robot": {"mass": -1.0}}, "robot.mass: must be > 0"),
-    ({"robot": {"inertia": 0}}, "robot.inertia: must be > 0"),
+    ({"robot": {"mass": -1.0}}, "robot.mass: must be >= 0.001"),
+    ({"robot": {"inertia": 0}}, "robot.inertia: must be >= 1e-06"),
     ({"robot": {"wheel_radius": 0.0}}, "robot.wheel_radius"),
     ({"robot": {"wheel_base": -0.1}}, "robot.wheel_base"),
     ({"robot": {"max_torque": 0.0}}, "robot.max_torque"),
@@ -89,7 +89,7 @@ BAD = [
     ({"robot": {"mass": True}}, "robot.mass"),
     ({"robot": {"masss": 1.0}}, "robot.masss: unknown key"),
     ({"colour": "red"}, "colour: unknown key"),
-    ({"simulation": {"sample_time": 0.0}}, "simulation.sample_time: must be > 0"),
+    ({"simulation": {"sample_time": 0.0}}, "simulation.sample_time: must be >= 0.001"),
     ({"simulation": {"initial_pose": [1.0, 2.0]}}, "simulation.initial_pose: needs at least 3 items"),
     ({"simulation": {"initial_pose": [1.0, 2.0, 3.0, 4.0]}}, "simulation.initial_pose: takes at most 3 items"),
     ({"simulation": {"samples": 1}}, "simulation.samples: must be >= 2"),
@@ -106,7 +106,7 @@ BAD = [
     ({"controller": {"kind": "magic"}}, "controller.kind: unknown kind 'magic'"),
     ({"controller": {"kx": -1.0}}, "controller.kx: must be > 0"),
     ({"controller": {"Q": 0.1}}, "controller.Q: unknown key"),
-    ({"obstacles": [{"center": [0.0, 0.0]}]}, "obstacles.0.size: required key is missing"),
+    ({"obstacles": [{"center": [0.0, 0.0]}]}, "obstacles.0: a box needs both center and size"),
     ({"obstacles": [{"center": [0.0, 0.0], "size": [0.1, -0.1]}]}, "obstacles.0.size.1: must be > 0"),
 ]
 

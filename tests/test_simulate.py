@@ -9,8 +9,7 @@ import pytest
 
 import cnpc
 from cnpc.errors import OutputError
-from cnpc.output import load_metrics, write_atomically
-from cnpc.simulate import CSV_COLUMNS
+from cnpc.output import CSV_COLUMNS, load_metrics, write_atomically
 
 
 @pytest.fixture(scope="module")
@@ -81,13 +80,13 @@ def test_csv_has_the_documented_columns(results, tmp_path):
 
 def test_save_writes_a_complete_folder_and_replaces_only_its_own(results, tmp_path):
     out = results["square"].save(tmp_path / "square")
-    assert {p.name for p in out.iterdir()} == {"metrics.json", "trajectory.csv", "scenario.toml", "plots"}
+    assert {p.name for p in out.iterdir()} == {".cnpc.json", "metrics.json", "trajectory.csv", "scenario.toml", "plots"}
     assert {p.name for p in (out / "plots").iterdir()} == {"path.png", "errors.png", "torques.png", "speeds.png"}
     metrics = json.loads((out / "metrics.json").read_text())
     for key in ("samples", "mse", "mse_all", "mse_steady", "max_abs_error", "peak", "obstacles", "path_length"):
         assert key in metrics
     assert load_metrics(out)["samples"] == 65
-    assert cnpc.load_scenario(out / "scenario.toml").resolved() == results["square"].scenario.resolved()
+    assert cnpc.load_scenario(out / "scenario.toml").resolved() == results["square"].scenario
     results["circle"].save(out)  # a cnpc folder is replaced whole
     assert load_metrics(out)["samples"] == 130
     assert [p.name for p in tmp_path.iterdir()] == ["square"]  # no temporary folders left

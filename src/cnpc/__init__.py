@@ -9,11 +9,13 @@ Controller for Mobile Robot* (Brunel University).  The public API:
 ['theta', 'x', 'y']
 """
 
-from cnpc.errors import CnpcError, PlantError, ScenarioError, TrajectoryError
-from cnpc.pipeline import build_plant, run
+from cnpc.errors import CnpcError, OutputError, PlantError, ScenarioError, TrajectoryError
+from cnpc.geometry import Obstacle
+from cnpc.pipeline import build_plant, export_boebot, run
+from cnpc.record import RunResult
 from cnpc.robot import Disturbance, Plant, RobotParams
 from cnpc.scenario import Scenario, dump_scenario, load_scenario
-from cnpc.simulate import RunResult, simulate
+from cnpc.simulate import simulate
 from cnpc.trajectory import Reference, circle, lemniscate, square, waypoints
 
 __version__ = "0.1.0"
@@ -21,6 +23,8 @@ __version__ = "0.1.0"
 __all__ = [
     "CnpcError",
     "Disturbance",
+    "Obstacle",
+    "OutputError",
     "Plant",
     "PlantError",
     "Reference",
@@ -32,6 +36,7 @@ __all__ = [
     "build_plant",
     "circle",
     "dump_scenario",
+    "export_boebot",
     "lemniscate",
     "load_scenario",
     "run",

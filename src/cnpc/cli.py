@@ -9,8 +9,11 @@ status 2 and no traceback.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import warnings
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 from rich.console import Console
@@ -20,6 +23,16 @@ from rich.table import Table
 from cnpc.errors import CnpcError
 
 EXIT_USAGE = 2
+EXIT_INTERRUPTED = 128 + signal.SIGINT  # 130
+EXIT_TERMINATED = 128 + signal.SIGTERM  # 143
+
+
+class Terminated(BaseException):
+    """SIGTERM, raised in the main thread so that every temporary folder is cleaned up on the way out."""
+
+
+def _on_sigterm(signum: int, frame: FrameType | None) -> None:
+    raise Terminated
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -120,7 +133,7 @@ def _progress(console: Console) -> Progress:
 
 
 def _run(args: argparse.Namespace, console: Console) -> None:
-    from cnpc.output import check_target
+    from cnpc.folders import check_target
     from cnpc.pipeline import run
     from cnpc.scenario import load_scenario
 
@@ -158,12 +171,13 @@ def identify_table(summary: dict[str, Any]) -> Table:
     key = next(k for k in test if k.endswith("_step_error_m"))
     for stat in ("median", "p95"):
         table.add_row(f"{window}-step position error {stat} (m)", _fmt(train[key][stat]), _fmt(test[key][stat]), "")
-    table.add_row("wall time (s)", _fmt(summary["wall_s"]), "", "")
+    table.add_row("wall time (s)", _fmt(summary["timing"]["wall_s"]), "", "")
     return table
 
 
 def _identify(args: argparse.Namespace, console: Console) -> None:
-    from cnpc.output import check_target, save_identification
+    from cnpc.folders import check_target
+    from cnpc.output import save_identification
     from cnpc.pipeline import identify
     from cnpc.scenario import load_scenario
 
@@ -181,7 +195,7 @@ def _identify(args: argparse.Namespace, console: Console) -> None:
             progress.update(tasks[stage], completed=epoch, description=f"{stage}: MSE {mse:.2e}")
 
         ident, summary, data = identify(scenario, progress=report)
-        save_identification(ident, summary, data, out, scenario)
+        save_identification(ident, summary, data, out, scenario.resolved())
     console.print(identify_table(summary.summary()))
     console.print(f"identifier in {out}/identifier.npz")
 
@@ -193,9 +207,10 @@ def _show(args: argparse.Namespace, console: Console) -> None:
 
 
 def _export(args: argparse.Namespace, console: Console) -> None:
-    from cnpc.hardware.boebot import EEPROM_BYTES, export_run, max_samples
+    from cnpc.hardware.boebot import EEPROM_BYTES, max_samples
+    from cnpc.pipeline import export_boebot
 
-    done = export_run(args.run_dir, args.out, reverse=args.reverse)
+    done = export_boebot(args.run_dir, args.out, reverse=args.reverse)
     table = done.table
     console.print(
         f"{done.program}: {table.samples} samples ({table.samples * 3} bytes of tables of {EEPROM_BYTES}; "
@@ -210,19 +225,31 @@ def _export(args: argparse.Namespace, console: Console) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``cnpc`` console script; returns the exit status."""
-    args = _parser().parse_args(argv)
-    console = Console()
+    """Entry point of the ``cnpc`` console script; returns the exit status.
+
+    A problem the user can fix is one line, ``error: ...``, and status 2; an
+    interrupt removes what the command had half-written and returns 130
+    (SIGINT) or 143 (SIGTERM).  Numerical warnings are never printed: every
+    result that matters is checked for finiteness explicitly.
+    """
+    signal.signal(signal.SIGTERM, _on_sigterm)
     errors = Console(stderr=True)
     try:
+        args = _parser().parse_args(argv)
+        console = Console()
         commands = {"run": _run, "identify": _identify, "show": _show, "export": _export}
-        commands[args.command](args, console)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            commands[args.command](args, console)
     except CnpcError as exc:
         errors.print(f"error: {exc}", markup=False, highlight=False, soft_wrap=True)
         return EXIT_USAGE
     except KeyboardInterrupt:
         errors.print("interrupted", markup=False)
-        return 130
+        return EXIT_INTERRUPTED
+    except Terminated:
+        errors.print("terminated", markup=False)
+        return EXIT_TERMINATED
     return 0
 
 

@@ -1,12 +1,22 @@
 """Plane geometry shared by the metrics, the plots and the planners.
 
 Angles are wrapped to (−π, π].  A footprint or an obstacle is a convex polygon,
-an ``(n, 2)`` array of vertices in counter-clockwise order, in metres.
+an ``(n, 2)`` array of vertices in counter-clockwise order, in metres.  An
+`Obstacle` is such a shape (rectangles from centre and size are one
+constructor); `ObstacleSettings` is its row in a scenario file.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Annotated, Any
+
 import numpy as np
+from pydantic import Field, model_validator
+
+from cnpc.settings import Point, Settings
+
+MAX_VERTICES = 64
 
 
 def wrap_angle(angle: np.ndarray) -> np.ndarray:
@@ -108,3 +118,85 @@ def polygon_distance(a: np.ndarray, b: np.ndarray) -> float:
         for i in range(len(q)):
             best = min(best, float(_point_segment_distance(p, q[i], q[(i + 1) % len(q)]).min()))
     return best
+
+
+def _signed_area(poly: np.ndarray) -> float:
+    x, y = poly[:, 0], poly[:, 1]
+    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
+def convex_problem(vertices: np.ndarray) -> str | None:
+    """Why ``vertices`` (n, 2) is not a proper convex polygon, or None when it is (either orientation)."""
+    if vertices.ndim != 2 or vertices.shape[1] != 2 or vertices.shape[0] < 3:
+        return "a polygon needs at least 3 [x, y] vertices"
+    edges = np.roll(vertices, -1, axis=0) - vertices
+    lengths = np.hypot(edges[:, 0], edges[:, 1])
+    scale = float(np.max(lengths))
+    if np.min(lengths) <= 1e-9 * max(scale, 1e-300):
+        return "two consecutive vertices coincide"
+    area = _signed_area(vertices)
+    if abs(area) <= 1e-12 * scale**2:
+        return "the vertices enclose no area"
+    cross = edges[:, 0] * np.roll(edges[:, 1], -1) - edges[:, 1] * np.roll(edges[:, 0], -1)
+    if np.any(np.sign(area) * cross < -1e-12 * scale**2):
+        return "the polygon is not convex (or its edges cross)"
+    return None
+
+
+@dataclass(frozen=True, eq=False)
+class Obstacle:
+    """A static obstacle: a convex polygon, vertices ``(n, 2)`` counter-clockwise, m.
+
+    Examples
+    --------
+    >>> Obstacle.box([0.5, 0.0], [0.2, 0.2]).vertices.tolist()
+    [[0.6, 0.1], [0.4, 0.1], [0.4, -0.1], [0.6, -0.1]]
+    """
+
+    vertices: np.ndarray
+
+    def __post_init__(self) -> None:
+        v = np.array(self.vertices, dtype=float)
+        problem = convex_problem(v)
+        if problem is not None:
+            raise ValueError(problem)
+        if _signed_area(v) < 0:
+            v = v[::-1].copy()
+        v.setflags(write=False)
+        object.__setattr__(self, "vertices", v)
+
+    @classmethod
+    def box(cls, center: Any, size: Any) -> Obstacle:
+        """An axis-aligned rectangle: ``center = [x, y]``, ``size = [length along x, width along y]``, m."""
+        return cls(box(np.asarray(center, dtype=float), np.asarray(size, dtype=float)))
+
+
+class ObstacleSettings(Settings):
+    """One ``[[obstacles]]`` row: a box (``center`` and ``size``) or a convex polygon (``vertices``)."""
+
+    center: Point | None = Field(None, description="[x, y] of a box's centre, m")
+    size: tuple[Annotated[float, Field(gt=0, le=1000)], ...] | None = Field(
+        None, min_length=2, max_length=2, description="[length along x, width along y] of a box, m"
+    )
+    vertices: tuple[Point, ...] | None = Field(
+        None, min_length=3, max_length=MAX_VERTICES, description="[[x, y], ...] of a convex polygon, m"
+    )
+
+    @model_validator(mode="after")
+    def _one_shape(self) -> ObstacleSettings:
+        is_box = self.center is not None or self.size is not None
+        if is_box and self.vertices is not None:
+            raise ValueError("give center and size (a box) or vertices (a polygon), not both")
+        if self.vertices is None and (self.center is None or self.size is None):
+            raise ValueError("a box needs both center and size (or give vertices)")
+        if self.vertices is not None:
+            problem = convex_problem(np.asarray(self.vertices, dtype=float))
+            if problem is not None:
+                raise ValueError(f"vertices: {problem}")
+        return self
+
+    def shape(self) -> Obstacle:
+        """The obstacle this row describes."""
+        if self.vertices is not None:
+            return Obstacle(np.asarray(self.vertices, dtype=float))
+        return Obstacle.box(self.center, self.size)

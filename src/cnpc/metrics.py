@@ -15,12 +15,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from cnpc.geometry import box, footprint, polygon_distance, polygons_overlap, wrap_angle
+from cnpc.geometry import Obstacle, footprint, polygon_distance, polygons_overlap, wrap_angle
 
 if TYPE_CHECKING:
+    from cnpc.record import RunResult
     from cnpc.robot import RobotParams
-    from cnpc.scenario import Obstacle
-    from cnpc.simulate import RunResult
 
 STEADY_AFTER_S = 10.0
 CORNER_WINDOW_S = 2.0
@@ -47,11 +46,11 @@ def obstacle_metrics(
     """Collisions (samples where the footprint overlaps an obstacle) and the minimum clearance, m.
 
     The footprint is the robot's real, rotated rectangle; obstacles are their
-    real boxes (not grown).  Clearance is None without obstacles.
+    real shapes (not grown).  Clearance is None without obstacles.
     """
     if not obstacles:
         return {"collisions": 0, "min_clearance": None}
-    boxes = [box(o.center, o.size) for o in obstacles]
+    boxes = [o.vertices for o in obstacles]
     collisions, clearance = 0, math.inf
     for q in pose:
         fp = footprint(q, robot.length, robot.width)
@@ -83,6 +82,10 @@ def compute_metrics(result: RunResult) -> dict[str, Any]:
     at max_torque), ``corners`` (for references with heading jumps: the
     largest errors in the 2 s after each corner) and ``compute``
     (``step_ms_median, step_ms_p95, step_ms_max``).
+
+    ``compute`` holds the only wall-clock figures: everything else is a
+    function of the scenario alone, identical from run to run and machine to
+    machine (the plant and controllers are deterministic and seeded).
     """
     ref = result.reference
     e = world_errors(ref.pose, result.pose)

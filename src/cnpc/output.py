@@ -1,124 +1,231 @@
-"""Results folders: written whole or not at all, and read back.
+"""Results folders: their format, written (through `cnpc.folders`) and read back.
 
-A results folder holds ``metrics.json``, ``trajectory.csv``, ``scenario.toml``
-(the fully resolved scenario, to repeat the run exactly) and ``plots/*.png``.
-It is written into a temporary folder beside the target and moved into place
-only when complete, so a failure leaves nothing half-written and an earlier
-result in the same place is only replaced by a complete new one.
+A run's folder holds ``metrics.json``, ``trajectory.csv`` (the columns of
+`CSV_COLUMNS`), ``scenario.toml`` (the fully resolved scenario, to repeat the
+run exactly) and ``plots/*.png``; an identifier's folder holds
+``identifier.npz``, ``identify.json``, ``scenario.toml`` and ``plots/``; both
+carry the manifest of `cnpc.folders`.  This module is the one place that
+names these files.  JSON is written strictly: a NaN or an infinity is refused
+with the key that holds it, and nothing is written.
 """
 
 from __future__ import annotations
 
 import json
-import shutil
-import tempfile
-from collections.abc import Callable
+import math
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+import tomli_w
+from pydantic import BaseModel, ConfigDict, ValidationError
+
 from cnpc.errors import OutputError
+from cnpc.folders import MAX_READ_BYTES, identity, write_atomically
+from cnpc.settings import first_problem
 
 if TYPE_CHECKING:
     from cnpc.identify import Identifier, Patterns, TrainingReport
-    from cnpc.scenario import Scenario
-    from cnpc.simulate import RunResult
+    from cnpc.record import RunResult
 
-MARKER = "metrics.json"
-MARKERS = (MARKER, "identify.json")  # a run's folder, an identifier's folder
+METRICS = "metrics.json"
+TRAJECTORY = "trajectory.csv"
+SCENARIO = "scenario.toml"
+PLOTS = "plots"
+IDENTIFIER = "identifier.npz"
+IDENTIFY = "identify.json"
 
-
-def is_results_folder(path: Path) -> bool:
-    """True for a folder that cnpc wrote (it holds ``metrics.json`` or ``identify.json``)."""
-    return path.is_dir() and any((path / marker).is_file() for marker in MARKERS)
-
-
-def check_target(target: Path) -> None:
-    """Refuse a target that exists and is not a results folder cnpc wrote (never overwrite it)."""
-    if target.exists() and not is_results_folder(target):
-        raise OutputError(f"{target}: exists and is not a cnpc results folder; choose another --out")
+CSV_COLUMNS = (
+    "t,x_r,y_r,theta_r,v_r,w_r,x,y,theta,torque_right,torque_left,"
+    "wheel_speed_right,wheel_speed_left,linear_speed,angular_speed"
+).split(",")
 
 
-def write_atomically(directory: str | Path, fill: Callable[[Path], None]) -> Path:
-    """Create ``directory`` by calling ``fill(tmp)`` on a temporary folder, then moving it into place.
+# ---------------------------------------------------------------- the format of a run folder
 
-    An existing ``directory`` is replaced only if cnpc wrote it (it holds one
-    of `MARKERS`); any other existing path is refused, never overwritten.
 
-    Raises
-    ------
-    OutputError
-        If the target is an existing folder or file that cnpc did not write,
-        or cannot be created.
-    """
-    target = Path(directory)
-    check_target(target)
+def trajectory_table(result: RunResult) -> np.ndarray:
+    """The record as one (K, 15) array in the order of `CSV_COLUMNS`."""
+    ref = result.reference
+    return np.column_stack(
+        [ref.t, ref.pose, ref.v, ref.w, result.pose, result.torques, result.wheel_speeds, result.speeds]
+    )
+
+
+def trajectory_csv(result: RunResult) -> str:
+    """``trajectory.csv``: a header row of `CSV_COLUMNS`, then one row per sample (10 significant digits)."""
+    rows = "\n".join(",".join(f"{v:.10g}" for v in row) for row in trajectory_table(result))
+    return ",".join(CSV_COLUMNS) + "\n" + rows + "\n"
+
+
+def read_trajectory(run_dir: str | Path) -> np.ndarray:
+    """The (K, 15) table of a run folder's ``trajectory.csv``, or `OutputError` naming what is wrong."""
+    csv = Path(run_dir) / TRAJECTORY
+    text = _read_text(csv)
+    lines = text.splitlines()
+    if not lines or lines[0].split(",") != CSV_COLUMNS:
+        raise OutputError(f"{csv}: not a cnpc trajectory (unexpected columns)")
     try:
-        target.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
-        tmp.chmod(0o755)  # mkdtemp makes it private; a results folder is an ordinary folder
-    except OSError as exc:
-        raise OutputError(f"{target}: cannot create the results folder ({exc.strerror or exc})") from None
-    try:
-        fill(tmp)
-        if target.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=target.parent))
-            target.rename(old / target.name)
-            tmp.rename(target)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            tmp.rename(target)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return target
+        rows = [[float(v) for v in line.split(",")] for line in lines[1:] if line.strip()]
+    except ValueError:
+        raise OutputError(f"{csv}: not a cnpc trajectory (a value is not a number)") from None
+    if not rows or any(len(row) != len(CSV_COLUMNS) for row in rows):
+        raise OutputError(f"{csv}: not a cnpc trajectory (a row has the wrong number of values)")
+    table = np.array(rows)
+    if not np.all(np.isfinite(table)):
+        raise OutputError(f"{csv}: not a cnpc trajectory (a value is not finite)")
+    return table
 
 
-def save_run(result: RunResult, directory: str | Path, *, replace: bool = True) -> Path:
+def wheel_speed_columns(table: np.ndarray) -> np.ndarray:
+    """The wheel speeds ``[v_R, v_L]`` (K, 2), m/s, of a `read_trajectory` table."""
+    return table[:, [CSV_COLUMNS.index("wheel_speed_right"), CSV_COLUMNS.index("wheel_speed_left")]]
+
+
+def strict_json(data: Any) -> str:
+    """``data`` as strict JSON text (no NaN or infinity), or `OutputError` naming the first bad key."""
+    bad = _non_finite(data)
+    if bad is not None:
+        raise OutputError(f"the results are not finite ({bad or 'value'} = {_at(data, bad)}); nothing was written")
+    return json.dumps(data, indent=2, allow_nan=False) + "\n"
+
+
+def _non_finite(data: Any, path: str = "") -> str | None:
+    if isinstance(data, dict):
+        items: Iterator[tuple[str, Any]] = ((str(k), v) for k, v in data.items())
+    elif isinstance(data, (list, tuple)):
+        items = ((str(i), v) for i, v in enumerate(data))
+    else:
+        return path if isinstance(data, float) and not math.isfinite(data) else None
+    for key, value in items:
+        found = _non_finite(value, f"{path}.{key}" if path else key)
+        if found is not None:
+            return found
+    return None
+
+
+def _at(data: Any, path: str) -> Any:
+    for key in path.split(".") if path else []:
+        data = data[int(key)] if isinstance(data, (list, tuple)) else data[key]
+    return data
+
+
+# ---------------------------------------------------------------- writing and reading
+
+
+def save_run(result: RunResult, directory: str | Path) -> Path:
     """Write a run's metrics, trajectory, resolved scenario and plots to ``directory``.
 
     Parameters
     ----------
     result : RunResult
     directory : path
-        The results folder to create (or replace, if cnpc wrote it and
-        ``replace`` is true).
-    replace : bool
-        Refuse an existing results folder when false.
+        The results folder to create, or to replace if cnpc wrote it (see the
+        module docstring).
 
     Returns
     -------
     pathlib.Path
         The folder written.
     """
-    from cnpc.scenario import dump_scenario
-
     target = Path(directory)
-    if not replace and target.exists():
-        raise OutputError(f"{target}: already exists")
+    metrics = strict_json(result.metrics)  # before anything is written
+    scenario = tomli_w.dumps(result.scenario) if result.scenario is not None else None
 
     def fill(tmp: Path) -> None:
-        (tmp / "metrics.json").write_text(json.dumps(result.metrics, indent=2) + "\n")
-        result.to_csv(tmp / "trajectory.csv")
-        if result.scenario is not None:
-            (tmp / "scenario.toml").write_text(dump_scenario(result.scenario))
-        result.plot(tmp / "plots")
+        (tmp / METRICS).write_text(metrics)
+        (tmp / TRAJECTORY).write_text(trajectory_csv(result))
+        if scenario is not None:
+            (tmp / SCENARIO).write_text(scenario)
+        result.plot(tmp / PLOTS)
 
-    return write_atomically(target, fill)
+    name = str(result.scenario.get("name", result.reference.name)) if result.scenario else result.reference.name
+    return write_atomically(target, fill, "run", identity(name, scenario))
+
+
+def _read_text(path: Path) -> str:
+    if not path.is_file():
+        raise OutputError(f"{path.parent}: not a cnpc results folder (no {path.name})")
+    try:
+        too_large = path.stat().st_size > MAX_READ_BYTES
+        text = None if too_large else path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise OutputError(f"{path}: cannot be read ({type(exc).__name__})") from None
+    if text is None:
+        raise OutputError(f"{path}: too large to be a file cnpc wrote")
+    return text
+
+
+class _Lenient(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
+
+class _Row(_Lenient):
+    x: float | None
+    y: float | None
+    theta: float | None
+    position: float | None = None
+
+
+class _Peak(_Lenient):
+    torque_right: float
+    torque_left: float
+    linear_speed: float
+    angular_speed: float
+
+
+class _Obstacles(_Lenient):
+    collisions: int
+    min_clearance: float | None
+
+
+class _Compute(_Lenient):
+    step_ms_median: float
+    step_ms_p95: float
+
+
+class _Corner(_Lenient):
+    t: float
+    position_error_max: float
+    theta_error_max: float
+
+
+class _MetricsFile(_Lenient):
+    """The parts of ``metrics.json`` that `cnpc show` reads."""
+
+    mse: _Row
+    mse_all: _Row
+    mse_steady: _Row
+    max_abs_error: _Row
+    peak: _Peak
+    path_length: float
+    control_energy: float
+    torque_smoothness: float
+    saturated_fraction: float
+    obstacles: _Obstacles
+    compute: _Compute
+    corners: list[_Corner] = []
 
 
 def load_metrics(directory: str | Path) -> dict[str, Any]:
     """The metrics of a results folder, or `OutputError` naming what is wrong."""
-    path = Path(directory) / MARKER
-    if not Path(directory).is_dir():
+    folder = Path(directory)
+    if not folder.is_dir():
         raise OutputError(f"{directory}: no such results folder")
+    path = folder / METRICS
     try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise OutputError(f"{directory}: not a cnpc results folder (no {MARKER})") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise OutputError(f"{path}: cannot be read ({exc})") from None
-    if not isinstance(data, dict) or "mse" not in data:
+        data = json.loads(_read_text(path))
+    except (ValueError, RecursionError) as exc:
+        raise OutputError(f"{path}: cannot be read ({type(exc).__name__})") from None
+    if not isinstance(data, dict):
         raise OutputError(f"{path}: not a cnpc metrics file")
+    try:
+        _MetricsFile.model_validate(data)
+    except ValidationError as exc:
+        raise OutputError(f"{path}: not a cnpc metrics file ({first_problem(exc)})") from None
+    except RecursionError:
+        raise OutputError(f"{path}: not a cnpc metrics file (it nests too deeply)") from None
     return data
 
 
@@ -127,21 +234,22 @@ def save_identification(
     report: TrainingReport,
     data: dict[str, Patterns],
     directory: str | Path,
-    scenario: Scenario | None = None,
+    scenario: dict[str, Any] | None = None,
 ) -> Path:
     """Write ``identifier.npz``, ``identify.json``, the resolved scenario and the plots of a training."""
     from cnpc.identify import predictions
     from cnpc.plots import plot_identifier, plot_learning_curves
-    from cnpc.scenario import dump_scenario
 
     window = int(report.test["window"])
+    summary = strict_json(report.summary())
+    scenario_text = tomli_w.dumps(scenario) if scenario is not None else None
 
     def fill(tmp: Path) -> None:
-        ident.save(tmp / "identifier.npz")
-        (tmp / "identify.json").write_text(json.dumps(report.summary(), indent=2) + "\n")
-        if scenario is not None:
-            (tmp / "scenario.toml").write_text(dump_scenario(scenario))
-        plots = tmp / "plots"
+        ident.save(tmp / IDENTIFIER)
+        (tmp / IDENTIFY).write_text(summary)
+        if scenario_text is not None:
+            (tmp / SCENARIO).write_text(scenario_text)
+        plots = tmp / PLOTS
         plots.mkdir()
         plot_learning_curves(report).figure.savefig(plots / "learning_curves.png", dpi=110)
         for name, patterns in data.items():
@@ -153,4 +261,5 @@ def save_identification(
             )  # fmt: skip
             fig.savefig(plots / f"identifier_{name}.png", dpi=110)
 
-    return write_atomically(directory, fill)
+    name = str(scenario.get("name", "identifier")) if scenario else "identifier"
+    return write_atomically(directory, fill, "identify", identity(name, scenario_text))

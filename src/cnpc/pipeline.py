@@ -1,8 +1,11 @@
-"""Build one run from a scenario: reference → controller → closed loop → result.
+"""Build one run from a scenario: reference → controller → closed loop → result; and the jobs beside it.
 
-This is the one place that knows every room; the closed loop
-(`cnpc.simulate`) knows nothing of scenario files, and the plant knows
-nothing of anyone.
+This is the one place that knows every room: it reads a `Scenario`, builds
+the plant, the reference, the obstacles' shapes and the controller, runs the
+closed loop (`cnpc.simulate`), and hands the record the resolved scenario as
+plain data.  It also trains the identifier of a scenario's robot and exports a
+results folder to the Boe-Bot.  The closed loop knows nothing of scenario
+files, and the plant knows nothing of anyone.
 """
 
 from __future__ import annotations
@@ -11,17 +14,26 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from cnpc.control.base import build_controller
+from cnpc.control.registry import build_controller
+from cnpc.errors import CnpcError
+from cnpc.hardware.boebot import Export, ExportError, write_export
+from cnpc.hardware.servo import ServoCurve
 from cnpc.identify import Identifier, Patterns, TrainingReport, train
+from cnpc.output import SCENARIO, read_trajectory, wheel_speed_columns
+from cnpc.record import RunResult
 from cnpc.robot import Plant
 from cnpc.scenario import Scenario, load_scenario
-from cnpc.simulate import RunResult, simulate
+from cnpc.simulate import simulate
 
 
 def build_plant(scenario: Scenario) -> Plant:
     """The simulated robot that ``scenario`` describes."""
     sim = scenario.simulation
     return Plant(scenario.robot, sim.disturbance, sim.sample_time, sim.integrator, sim.substeps)
+
+
+def _scenario(scenario: Scenario | str | Path | dict[str, Any] | None) -> Scenario:
+    return scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
 
 
 def run(
@@ -50,8 +62,7 @@ def run(
     >>> result.metrics["samples"]
     20
     """
-    if not isinstance(scenario, Scenario):
-        scenario = load_scenario(scenario)
+    scenario = _scenario(scenario)
     reference = scenario.reference()
     plant = build_plant(scenario)
     controller = build_controller(scenario.controller, scenario.robot, scenario.simulation.sample_time)
@@ -60,8 +71,8 @@ def run(
         controller,
         reference,
         scenario.initial_pose,
-        obstacles=scenario.obstacles,
-        scenario=scenario,
+        obstacles=scenario.obstacle_shapes(),
+        scenario=scenario.resolved(),
         progress=progress,
     )
 
@@ -77,6 +88,60 @@ def identify(
     disturbance, integrator) and ``[identifier]``; the seed is
     ``identifier.seed`` or else ``simulation.seed``.  See `cnpc.identify.train`.
     """
-    if not isinstance(scenario, Scenario):
-        scenario = load_scenario(scenario)
+    scenario = _scenario(scenario)
     return train(build_plant(scenario), scenario.identifier, scenario.simulation.seed, progress)
+
+
+def export_boebot(
+    run_dir: str | Path, out: str | Path | None = None, curve: ServoCurve | None = None, reverse: bool = False
+) -> Export:
+    """Export a results folder's wheel speeds as a BS2 program, a CSV table and a plot (chapter 7).
+
+    The folder's ``scenario.toml`` gives Ts, the wheel radius and the name,
+    and the number of rows ``trajectory.csv`` must have.
+
+    Parameters
+    ----------
+    run_dir : path
+        A folder written by ``cnpc run``.
+    out : path, optional
+        The program file (default ``RUN_DIR/boebot.bs2``); the table goes
+        beside it as ``.csv`` and the plot as ``.png``.
+    curve : ServoCurve, optional
+        The servos' curve (default: the thesis's, 7.4).
+    reverse : bool
+        Parallax's wiring instead of the thesis's signs (see `cnpc.hardware.servo_table`).
+
+    Returns
+    -------
+    Export
+
+    Raises
+    ------
+    ExportError
+        A bad folder, a trajectory that does not match its scenario, a program
+        that would not fit in the EEPROM, or an output path that cannot be
+        written or holds a file cnpc did not write.  Nothing is written then.
+    """
+    run = Path(run_dir)
+    if not run.is_dir():
+        raise ExportError(f"{run}: no such results folder")
+    try:
+        scenario = load_scenario(run / SCENARIO) if (run / SCENARIO).is_file() else None
+        if scenario is None:
+            raise ExportError(f"{run}: not a cnpc results folder (no {SCENARIO})")
+        table = read_trajectory(run)
+    except ExportError:
+        raise
+    except CnpcError as exc:
+        raise ExportError(str(exc)) from None
+    samples = scenario.reference().samples
+    if table.shape[0] != samples:
+        raise ExportError(
+            f"{run}: trajectory.csv has {table.shape[0]} rows but its scenario has {samples} samples "
+            "(a damaged or edited folder: run the scenario again)"
+        )
+    speeds = wheel_speed_columns(table)
+    target = Path(out) if out is not None else run / "boebot.bs2"
+    return write_export(speeds, scenario.simulation.sample_time, scenario.robot.wheel_radius, scenario.name,
+                        target, curve, reverse)  # fmt: skip

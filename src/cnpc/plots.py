@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from matplotlib.figure import Figure
-from matplotlib.patches import Polygon, Rectangle
+from matplotlib.patches import Polygon
 
 from cnpc.geometry import footprint
 from cnpc.metrics import world_errors
@@ -28,7 +28,7 @@ if TYPE_CHECKING:
 
     from cnpc.hardware.boebot import ServoTable
     from cnpc.identify import TrainingReport
-    from cnpc.simulate import RunResult
+    from cnpc.record import RunResult
 
 
 def _axes(ax: Axes | None, figsize: tuple[float, float] = (6.0, 4.0)) -> Axes:
@@ -43,8 +43,7 @@ def plot_path(result: RunResult, ax: Axes | None = None, footprints: int = 12) -
     ax = _axes(ax, (6.0, 6.0))
     ref = result.reference
     for obstacle in result.obstacles:
-        (cx, cy), (lx, wy) = obstacle.center, obstacle.size
-        ax.add_patch(Rectangle((cx - lx / 2, cy - wy / 2), lx, wy, color="tab:red", alpha=0.4, label=None))
+        ax.add_patch(Polygon(obstacle.vertices, closed=True, color="tab:red", alpha=0.4, label=None))
     ax.plot(ref.pose[:, 0], ref.pose[:, 1], "--", color="tab:gray", label="reference")
     ax.plot(result.pose[:, 0], result.pose[:, 1], color="tab:blue", label=f"robot ({result.controller})")
     every = max(1, result.pose.shape[0] // max(footprints, 1))

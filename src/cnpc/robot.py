@@ -71,16 +71,21 @@ class RobotParams(Settings):
     limit_wheel_speed : bool
         Saturate each wheel's speed at ``max_speed`` as the real servos do.
         Off by default, as in the thesis's simulations.
+
+    Bounds: each quantity lies within what a wheeled robot can be, so that a
+    scenario cannot ask the integrator for meaningless magnitudes: mass
+    1 g–1 t, inertia 10⁻⁶–10³ kg m², lengths 1 mm–10 m, max_torque
+    10⁻⁶–10³ N m, max_speed 0.1 mm/s–100 m/s.
     """
 
-    mass: float = Field(0.65, gt=0, description="robot mass M, kg")
-    inertia: float = Field(0.36, gt=0, description="moment of inertia I, kg m^2")
-    wheel_base: float = Field(0.105, gt=0, description="distance between the wheels L, m")
-    wheel_radius: float = Field(0.033, gt=0, description="wheel radius r, m")
-    length: float = Field(0.12, gt=0, description="footprint length along the heading, m")
-    width: float = Field(0.14, gt=0, description="footprint width across the heading, m")
-    max_torque: float = Field(0.236, gt=0, description="torque limit of each wheel, N m")
-    max_speed: float = Field(0.165, gt=0, description="speed limit of each wheel, m/s")
+    mass: float = Field(0.65, ge=1e-3, le=1e3, description="robot mass M, kg")
+    inertia: float = Field(0.36, ge=1e-6, le=1e3, description="moment of inertia I, kg m^2")
+    wheel_base: float = Field(0.105, ge=1e-3, le=10, description="distance between the wheels L, m")
+    wheel_radius: float = Field(0.033, ge=1e-3, le=10, description="wheel radius r, m")
+    length: float = Field(0.12, ge=1e-3, le=10, description="footprint length along the heading, m")
+    width: float = Field(0.14, ge=1e-3, le=10, description="footprint width across the heading, m")
+    max_torque: float = Field(0.236, ge=1e-6, le=1e3, description="torque limit of each wheel, N m")
+    max_speed: float = Field(0.165, ge=1e-4, le=100, description="speed limit of each wheel, m/s")
     limit_wheel_speed: bool = Field(False, description="saturate wheel speeds at max_speed")
 
 
@@ -96,10 +101,12 @@ class Disturbance(Settings):
         A, in the units of an acceleration (m/s² and rad/s²); 0.01.
     frequency : float
         f, rad/s; 2.0.
+
+    Bounds: 0 ≤ A ≤ 100, |f| ≤ 1000 rad/s.
     """
 
-    amplitude: float = Field(0.01, ge=0, description="amplitude A of A sin(f t)")
-    frequency: float = Field(2.0, description="angular frequency f of A sin(f t), rad/s")
+    amplitude: float = Field(0.01, ge=0, le=100, description="amplitude A of A sin(f t)")
+    frequency: float = Field(2.0, ge=-1e3, le=1e3, description="angular frequency f of A sin(f t), rad/s")
 
     def __call__(self, t: float | np.ndarray) -> np.ndarray:
         """τ_d at time(s) ``t`` (s)."""
@@ -214,8 +221,10 @@ def make_step(
     integrator : {"rk4", "euler"}
         ``"rk4"``: classical Runge–Kutta sub-steps.  ``"euler"``: the thesis's
         form (3.20–3.22), speeds first, then the heading, then the position
-        with the new heading and speed (semi-implicit Euler); with
-        ``substeps = 1`` this is the thesis's simulation exactly.
+        with the new heading and speed (semi-implicit Euler).  The thesis
+        gives the kinematic update (3.20–3.22) but not how V(k) follows from
+        the torques; this form takes the speeds by an Euler step of (3.62,
+        3.63), our reading, not a form the thesis spells out.
     substeps : int
         Integration steps per sample.
 

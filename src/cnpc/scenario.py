@@ -1,156 +1,130 @@
 """The scenario: one run described by a TOML file, validated, with overrides.
 
+This module only composes the components' own settings models into the file
+schema (`Scenario`), validates it, and applies ``--set`` overrides: the robot's
+`cnpc.robot.RobotParams` and `Disturbance`, the references' settings of
+`cnpc.trajectory`, the controllers' of `cnpc.control.registry`, the
+identifier's `cnpc.identify.IdentifierSettings` and the obstacles'
+`cnpc.geometry.ObstacleSettings`.  Its own table is ``[simulation]``, how
+the closed loop is run.  Nothing below this module imports it.
+
 Every key has a default, so an empty file is the thesis's lemniscate case
-study (§5.4.1).  `docs/scenario.md` lists every key with its unit and meaning.
+study (§5.4.1).  `docs/scenario.md` lists every key with its unit, meaning
+and bounds.
 
 Loading never raises anything but `ScenarioError`, whose message is one line
 that names the key and the problem, e.g.
-``robot.mass: must be greater than 0 (got -1.0)``.
+``robot.mass: must be > 0 (got -1.0)``.
 """
 
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union
+from typing import Any, Literal
 
 import tomli_w
-from pydantic import Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
+from cnpc.control.registry import DEFAULT_KIND, KINDS, ControllerSettings
 from cnpc.errors import ScenarioError
+from cnpc.geometry import Obstacle, ObstacleSettings
 from cnpc.identify import IdentifierSettings
-from cnpc.robot import Disturbance, Integrator, RobotParams
-from cnpc.settings import Settings
-from cnpc.trajectory import Reference, circle, lemniscate, square, waypoints
+from cnpc.robot import Disturbance, RobotParams
+from cnpc.settings import Pose, Settings, first_problem
+from cnpc.trajectory import (
+    MAX_SAMPLES,
+    TRAJECTORY_KINDS,
+    CircleSettings,
+    LemniscateSettings,
+    Reference,
+    SquareSettings,
+    TrajectorySettings,
+)
 
-Point = Annotated[tuple[float, ...], Field(min_length=2, max_length=2)]
-Pose = Annotated[tuple[float, ...], Field(min_length=3, max_length=3)]
-PositivePair = Annotated[tuple[Annotated[float, Field(gt=0)], ...], Field(min_length=2, max_length=2)]
+MAX_SUBSTEPS = 1000
+MAX_INTEGRATION_STEPS = 10_000_000
+"""samples × substeps: about 10 s of plant integration."""
+MAX_OBSTACLES = 50
+MAX_DEPTH = 16
+"""Tables and arrays nest at most this deep in a scenario (the schema needs 4)."""
+MAX_ITEMS = 200_000
+"""Values in one scenario, all tables and arrays together."""
+MAX_FILE_BYTES = 4 * 2**20
+NAME = re.compile(r"^\w[\w.+-]{0,99}$")
+_TAGS = frozenset((*TRAJECTORY_KINDS, *KINDS))  # discriminated-union tags in error paths
 
 
 class Simulation(Settings):
     """How the closed loop is simulated (``[simulation]``)."""
 
-    sample_time: float = Field(0.5, gt=0, description="Ts, s")
-    samples: int | None = Field(None, ge=2, description="K; default: the trajectory's own")
-    duration: float | None = Field(None, gt=0, description="K Ts, s; alternative to samples")
+    sample_time: float = Field(0.5, ge=1e-3, le=10, description="Ts, s")
+    samples: int | None = Field(None, ge=2, le=MAX_SAMPLES, description="K; default: the trajectory's own")
+    duration: float | None = Field(None, gt=0, le=1e6, description="K Ts, s; alternative to samples")
     initial_pose: Pose | None = Field(None, description="[x, y, θ] at k = 0 (m, m, rad); default: the case study's")
-    seed: int = Field(0, description="seed of every random draw of the run")
+    seed: int = Field(0, ge=0, le=2**31 - 2, description="seed of every random draw of the run")
     disturbance: Disturbance = Field(default_factory=Disturbance)
-    integrator: Integrator = Field("rk4", description="'rk4' sub-steps or the thesis's 'euler' (3.20-3.22)")
-    substeps: int = Field(20, ge=1, description="integration sub-steps per sample")
+    integrator: Literal["rk4", "euler"] = Field(
+        "rk4", description="'rk4' sub-steps or the thesis's 'euler' (3.20-3.22)"
+    )
+    substeps: int = Field(20, ge=1, le=MAX_SUBSTEPS, description="integration sub-steps per sample")
 
     @model_validator(mode="after")
     def _samples_or_duration(self) -> Simulation:
         if self.samples is not None and self.duration is not None:
             raise ValueError("give samples or duration, not both")
-        if self.duration is not None and round(self.duration / self.sample_time) < 2:
-            raise ValueError("duration must cover at least 2 samples")
+        if self.duration is not None:
+            samples = self.duration / self.sample_time
+            if samples > MAX_SAMPLES:
+                raise ValueError(f"duration / sample_time is {samples:.3g} samples, more than {MAX_SAMPLES}")
+            if round(samples) < 2:
+                raise ValueError("duration must cover at least 2 samples")
         return self
-
-
-class Lemniscate(Settings):
-    """(5.306–5.308): x = c_x + a_x sin(2πt/P), y = c_y + a_y sin(4πt/P)."""
-
-    kind: Literal["lemniscate"] = "lemniscate"
-    center: Point = (0.75, 0.0)
-    amplitude: PositivePair = (0.75, 1.0)
-    period: float = Field(50.0, gt=0, description="P, s")
-
-    def build(self, samples: int | None, sample_time: float) -> Reference:
-        return lemniscate(samples or 100, sample_time, self.center, self.amplitude, self.period)
-
-
-class Circle(Settings):
-    """(5.309–5.311): x = c_x + R cos(Ωt), y = c_y + R sin(Ωt)."""
-
-    kind: Literal["circle"] = "circle"
-    center: Point = (0.0, 0.0)
-    radius: float = Field(1.0, gt=0, description="R, m")
-    angular_rate: float = Field(0.1, description="Ω, rad/s (negative: clockwise)")
-
-    @model_validator(mode="after")
-    def _turns(self) -> Circle:
-        if self.angular_rate == 0:
-            raise ValueError("angular_rate must not be zero")
-        return self
-
-    def build(self, samples: int | None, sample_time: float) -> Reference:
-        return circle(samples or 130, sample_time, self.center, self.radius, self.angular_rate)
-
-
-class Square(Settings):
-    """The square of §5.3.3 (DESIGN.md decision 1), counter-clockwise from ``origin``."""
-
-    kind: Literal["square"] = "square"
-    origin: Point = (0.0, 0.0)
-    side: float = Field(1.0, gt=0, description="side length, m")
-    samples_per_side: int = Field(16, ge=1)
-
-    def build(self, samples: int | None, sample_time: float) -> Reference:
-        return square(samples, sample_time, self.origin, self.side, self.samples_per_side)
-
-
-class Waypoints(Settings):
-    """A polyline through ``points`` at a constant path ``speed``."""
-
-    kind: Literal["waypoints"] = "waypoints"
-    points: tuple[Point, ...] = Field(min_length=2, description="[[x, y], ...], m")
-    speed: float = Field(0.125, gt=0, description="path speed, m/s")
-
-    def build(self, samples: int | None, sample_time: float) -> Reference:
-        return waypoints(self.points, self.speed, sample_time, samples)
-
-
-Trajectory = Annotated[Union[Lemniscate, Circle, Square, Waypoints], Field(discriminator="kind")]
-
-
-class Kanayama(Settings):
-    """The classical comparator: Kanayama's law (5.214) plus an inverse-dynamics step.
-
-    Gains are in the units of (5.214): k_x in 1/s, k_y in 1/m², k_θ in 1/m.
-    The defaults are the best of a 5 × 5 × 5 grid over the three case studies
-    (``benchmarks/tune_kanayama.py``).
-    """
-
-    kind: Literal["kanayama"] = "kanayama"
-    kx: float = Field(1.5, gt=0, description="k_x, 1/s")
-    ky: float = Field(25.0, gt=0, description="k_y, 1/m^2")
-    ktheta: float = Field(8.0, gt=0, description="k_θ, 1/m")
-
-
-Controller = Annotated[Union[Kanayama], Field(discriminator="kind")]
-
-
-class Obstacle(Settings):
-    """A static axis-aligned box obstacle (§6.3)."""
-
-    center: Point = Field(description="[x, y] of the box's centre, m")
-    size: PositivePair = Field(description="[length along x, width along y], m")
 
 
 class Scenario(Settings):
     """One run: robot, simulation, trajectory, controller, identifier and obstacles."""
 
-    name: str = Field("lemniscate", description="label of the run")
+    name: str = Field("lemniscate", description="label of the run, and of its results folder")
     robot: RobotParams = Field(default_factory=RobotParams)
     simulation: Simulation = Field(default_factory=Simulation)
-    trajectory: Trajectory = Field(default_factory=Lemniscate)
-    controller: Controller = Field(default_factory=Kanayama)
+    trajectory: TrajectorySettings = Field(default_factory=LemniscateSettings)
+    controller: ControllerSettings = Field(default_factory=KINDS[DEFAULT_KIND].settings)
     identifier: IdentifierSettings = Field(default_factory=IdentifierSettings)
-    obstacles: tuple[Obstacle, ...] = ()
+    obstacles: tuple[ObstacleSettings, ...] = Field((), max_length=MAX_OBSTACLES)
 
     @model_validator(mode="before")
     @classmethod
     def _default_kinds(cls, data: Any) -> Any:
         if isinstance(data, dict):
             data = dict(data)
-            for section, kind in (("trajectory", "lemniscate"), ("controller", "kanayama")):
+            for section, kind in (("trajectory", "lemniscate"), ("controller", DEFAULT_KIND)):
                 value = data.get(section)
                 if isinstance(value, dict) and "kind" not in value:
                     data[section] = {"kind": kind, **value}
         return data
+
+    @field_validator("name")
+    @classmethod
+    def _a_folder_name(cls, name: str) -> str:
+        if not NAME.match(name):
+            raise ValueError(
+                "must be 1 to 100 letters, digits, '_', '.', '+' or '-', starting with a letter, digit or '_'"
+                f" (got {name[:40]!r})"
+            )
+        return name
+
+    @model_validator(mode="after")
+    def _work_is_bounded(self) -> Scenario:
+        samples = self.samples
+        if samples is not None and samples * self.simulation.substeps > MAX_INTEGRATION_STEPS:
+            raise ValueError(
+                f"simulation: samples × substeps is {samples * self.simulation.substeps}, "
+                f"more than {MAX_INTEGRATION_STEPS}"
+            )
+        return self
 
     @property
     def samples(self) -> int | None:
@@ -166,11 +140,11 @@ class Scenario(Settings):
         if self.simulation.initial_pose is not None:
             return self.simulation.initial_pose
         traj = self.trajectory
-        if isinstance(traj, Lemniscate):
+        if isinstance(traj, LemniscateSettings):
             return (0.75, -0.25, math.pi / 2)
-        if isinstance(traj, Circle):
+        if isinstance(traj, CircleSettings):
             return (1.1, -0.5, math.pi / 2)
-        if isinstance(traj, Square):
+        if isinstance(traj, SquareSettings):
             return (traj.origin[0], traj.origin[1] - 0.1, 0.0)
         ref = self.reference()
         return (float(ref.pose[0, 0]), float(ref.pose[0, 1]), float(ref.pose[0, 2]))
@@ -178,6 +152,10 @@ class Scenario(Settings):
     def reference(self) -> Reference:
         """Build the reference trajectory this scenario describes."""
         return self.trajectory.build(self.samples, self.simulation.sample_time)
+
+    def obstacle_shapes(self) -> tuple[Obstacle, ...]:
+        """The ``[[obstacles]]`` rows as shapes (`cnpc.geometry.Obstacle`)."""
+        return tuple(row.shape() for row in self.obstacles)
 
     def resolved(self) -> dict[str, Any]:
         """Every key with its value, defaults filled in: a file that repeats the run exactly."""
@@ -196,39 +174,37 @@ def _drop_none(value: Any) -> Any:
     return value
 
 
-def _describe(error: dict[str, Any]) -> str:
-    """One line for one pydantic error: ``key.path: problem``."""
-    tags = {"lemniscate", "circle", "square", "waypoints", "kanayama"}  # discriminated-union tags in error paths
-    loc = [str(p) for p in error["loc"] if not (isinstance(p, str) and p in tags)]
-    kind, ctx, value = error["type"], error.get("ctx") or {}, error.get("input")
-    path = ".".join(loc)
-    if kind == "extra_forbidden":
-        return f"{path}: unknown key"
-    if kind == "union_tag_invalid":
-        return f"{path}.kind: unknown kind {ctx.get('tag')!r} (expected one of {ctx.get('expected_tags')})"
-    if kind == "missing":
-        return f"{path}: required key is missing"
-    if kind == "finite_number":
-        return f"{path}: must be a finite number (got {value})"
-    if kind in ("greater_than", "greater_than_equal"):
-        op = ">" if kind == "greater_than" else ">="
-        bound = ctx.get("gt", ctx.get("ge"))
-        return f"{path}: must be {op} {bound} (got {value!r})"
-    if kind == "too_short":
-        return f"{path}: needs at least {ctx.get('min_length')} items (got {ctx.get('actual_length')})"
-    if kind == "too_long":
-        return f"{path}: takes at most {ctx.get('max_length')} items (got {ctx.get('actual_length')})"
-    if kind == "value_error":
-        return f"{path or 'scenario'}: {error['msg'].removeprefix('Value error, ')}"
-    return f"{path}: {error['msg'].lower()} (got {value!r})"
+MAX_OVERRIDE_CHARS = 100_000
 
 
-def _validation_message(exc: ValidationError) -> str:
-    errors = exc.errors()
-    line = _describe(errors[0])
-    if len(errors) > 1:
-        line += f" (and {len(errors) - 1} more problem{'s' if len(errors) > 2 else ''})"
-    return line
+def _shape_problem(data: Any) -> str | None:
+    """Why ``data`` is too deep or too large to be a scenario, or None; walked without recursion."""
+    stack: list[tuple[Any, int, str]] = [(data, 0, "")]
+    items = 0
+    while stack:
+        value, depth, path = stack.pop()
+        if isinstance(value, dict):
+            children = [(v, f"{path}.{k}" if path else str(k)) for k, v in value.items()]
+            bad = next((k for k in value if not isinstance(k, str)), None)
+            if bad is not None:
+                return f"{path or 'scenario'}: keys must be strings (got {bad!r:.40})"
+        elif isinstance(value, (list, tuple)):
+            children = [(v, f"{path}[{i}]") for i, v in enumerate(value)]
+        else:
+            continue
+        if depth >= MAX_DEPTH:
+            return f"{path or 'scenario'}: tables and arrays nest deeper than {MAX_DEPTH} levels"
+        items += len(children)
+        if items > MAX_ITEMS:
+            return f"{path or 'scenario'}: more than {MAX_ITEMS} values in one scenario"
+        stack.extend((child, depth + 1, where) for child, where in children)
+    return None
+
+
+def _refuse_shape(data: Any, where: str) -> None:
+    problem = _shape_problem(data)
+    if problem is not None:
+        raise ScenarioError(where + problem)
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
@@ -241,19 +217,29 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     key, sep, raw = text.partition("=")
     path = key.strip().split(".")
     if not sep or not all(path):
-        raise ScenarioError(f"--set {text!r}: expected key.path=value")
+        raise ScenarioError(f"--set {text[:60]!r}: expected key.path=value")
+    name = ".".join(path)[:80]
+    if len(path) > MAX_DEPTH:
+        raise ScenarioError(f"--set {name}: a key path has at most {MAX_DEPTH} parts")
     raw = raw.strip()
+    if len(raw) > MAX_OVERRIDE_CHARS:
+        raise ScenarioError(f"--set {name}: the value is longer than {MAX_OVERRIDE_CHARS} characters")
     try:
         value = tomllib.loads(f"v = {raw}")["v"]
+    except RecursionError:
+        raise ScenarioError(f"--set {name}: the value nests too deeply") from None
     except tomllib.TOMLDecodeError:
         if not raw or any(c in raw for c in "[]{}\"'=,"):
-            raise ScenarioError(f"--set {key.strip()}: {raw!r} is not a valid value") from None
+            raise ScenarioError(f"--set {name}: {raw[:60]!r} is not a valid value") from None
         value = raw
     return path, value
 
 
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
-    """A copy of ``data`` with each ``key.path=value`` of ``overrides`` set in it."""
+    """A copy of ``data`` with each ``key.path=value`` of ``overrides`` set in it.
+
+    ``data`` must already have passed the shape check (its depth is bounded).
+    """
     result = _copy_tree(data)
     for text in overrides:
         path, value = parse_override(text)
@@ -270,25 +256,36 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
 def _copy_tree(value: Any) -> Any:
     if isinstance(value, dict):
         return {k: _copy_tree(v) for k, v in value.items()}
-    if isinstance(value, list):
+    if isinstance(value, (list, tuple)):
         return [_copy_tree(v) for v in value]
     return value
 
 
 def read_toml(path: str | Path) -> dict[str, Any]:
-    """Read a TOML file into a dictionary, or raise `ScenarioError` naming the problem."""
+    """Read a TOML file (UTF-8, with or without a byte-order mark), or raise `ScenarioError` naming the problem."""
     p = Path(path)
-    if not p.exists():
-        raise ScenarioError(f"{p}: no such file")
-    if not p.is_file():
-        raise ScenarioError(f"{p}: not a file")
     try:
-        with p.open("rb") as fh:
-            return tomllib.load(fh)
+        if not p.exists():
+            raise ScenarioError(f"{p}: no such file")
+        if not p.is_file():
+            raise ScenarioError(f"{p}: not a file")
+        if p.stat().st_size > MAX_FILE_BYTES:
+            raise ScenarioError(f"{p}: larger than {MAX_FILE_BYTES // 2**20} MiB, too large for a scenario")
+        text = p.read_bytes().decode("utf-8").removeprefix("\ufeff")
+    except (OSError, ValueError) as exc:  # ValueError: UnicodeDecodeError, a NUL in the path
+        raise ScenarioError(f"{p}: cannot be read ({type(exc).__name__}: {str(exc)[:80]})") from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{p}: not valid TOML ({exc})") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{p}: cannot be read ({exc})") from None
+        raise ScenarioError(f"{p}: not valid TOML ({str(exc)[:120]})") from None
+    except RecursionError:
+        raise ScenarioError(f"{p}: not valid TOML (tables or arrays nest too deeply)") from None
+
+
+def _name_from(path: str | Path) -> str:
+    """A run name from a file's stem: characters a name may not hold become '-'."""
+    stem = re.sub(r"[^\w.+-]", "-", Path(path).stem)[:100].lstrip(".+-")
+    return stem or "scenario"
 
 
 def load_scenario(source: str | Path | dict[str, Any] | None = None, overrides: list[str] = ()) -> Scenario:
@@ -321,19 +318,23 @@ def load_scenario(source: str | Path | dict[str, Any] | None = None, overrides: 
         data: dict[str, Any] = {}
     elif isinstance(source, dict):
         data = source
-    else:
+    elif isinstance(source, (str, Path)):
         data = read_toml(source)
         where = f"{source}: "
-        data.setdefault("name", Path(source).stem)
+        data.setdefault("name", _name_from(source))
+    else:
+        raise ScenarioError(f"a scenario is a file path, a dict or None, not {type(source).__name__}")
+    _refuse_shape(data, where)  # before anything walks the tree recursively
     data = apply_overrides(data, list(overrides))
+    _refuse_shape(data, where)
     try:
         scenario = Scenario.model_validate(data)
         scenario.reference()  # a reference that cannot be built is a bad scenario
     except ValidationError as exc:
-        raise ScenarioError(where + _validation_message(exc)) from None
+        raise ScenarioError(where + first_problem(exc, _TAGS)) from None
     except ScenarioError:
         raise
-    except ValueError as exc:  # TrajectoryError and friends
+    except (ValueError, OverflowError) as exc:  # TrajectoryError and friends
         raise ScenarioError(f"{where}trajectory: {exc}") from None
     return scenario
 

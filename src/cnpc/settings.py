@@ -9,9 +9,20 @@ validation so that fixed-length fields such as poses can be typed as tuples.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+MAX_ECHO = 60  # characters of a bad value that an error message repeats
+MAX_COORDINATE = 1000.0  # m: the workspace is within ±1 km of the origin
+
+Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE, le=MAX_COORDINATE)]
+Point = Annotated[tuple[Coordinate, ...], Field(min_length=2, max_length=2)]
+"""``[x, y]``, m, each within ±`MAX_COORDINATE`."""
+Pose = Annotated[
+    tuple[Annotated[float, Field(ge=-MAX_COORDINATE, le=MAX_COORDINATE)], ...], Field(min_length=3, max_length=3)
+]
+"""``[x, y, θ]``, m, m, rad, each within ±1000."""
 
 
 def _as_tuples(value: Any) -> Any:
@@ -37,3 +48,48 @@ class Settings(BaseModel):
         if isinstance(data, dict):
             return {key: _as_tuples(value) for key, value in data.items()}
         return data
+
+
+def echo(value: Any) -> str:
+    """``repr(value)`` cut to `MAX_ECHO` characters, for error messages that quote a bad value."""
+    text = repr(value)
+    return text if len(text) <= MAX_ECHO else text[: MAX_ECHO - 3] + "..."
+
+
+def describe(error: dict[str, Any], tags: frozenset[str] = frozenset()) -> str:
+    """One line for one pydantic error: ``key.path: problem``.
+
+    ``tags`` are the discriminated unions' kinds, which pydantic puts in the
+    error's path and a user never wrote.
+    """
+    loc = [str(p) for p in error["loc"] if not (isinstance(p, str) and p in tags)]
+    kind, ctx, value = error["type"], error.get("ctx") or {}, error.get("input")
+    path = ".".join(loc)
+    if kind == "extra_forbidden":
+        return f"{path}: unknown key"
+    if kind == "union_tag_invalid":
+        return f"{path}.kind: unknown kind {echo(ctx.get('tag'))} (expected one of {ctx.get('expected_tags')})"
+    if kind == "missing":
+        return f"{path}: required key is missing"
+    if kind == "finite_number":
+        return f"{path}: must be a finite number (got {echo(value)})"
+    if kind in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
+        op = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<", "less_than_equal": "<="}[kind]
+        bound = ctx.get("gt", ctx.get("ge", ctx.get("lt", ctx.get("le"))))
+        return f"{path}: must be {op} {bound} (got {echo(value)})"
+    if kind == "too_short":
+        return f"{path}: needs at least {ctx.get('min_length')} items (got {ctx.get('actual_length')})"
+    if kind == "too_long":
+        return f"{path}: takes at most {ctx.get('max_length')} items (got {ctx.get('actual_length')})"
+    if kind == "value_error":
+        return f"{path or 'scenario'}: {error['msg'].removeprefix('Value error, ')}"
+    return f"{path or 'value'}: {error['msg'].lower()} (got {echo(value)})"
+
+
+def first_problem(exc: ValidationError, tags: frozenset[str] = frozenset()) -> str:
+    """The first problem of a validation error as one line, with a count of the others."""
+    errors = exc.errors()
+    line = describe(errors[0], tags)
+    if len(errors) > 1:
+        line += f" (and {len(errors) - 1} more problem{'s' if len(errors) > 2 else ''})"
+    return line

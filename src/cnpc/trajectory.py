@@ -16,10 +16,18 @@ sample).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated, Literal, Union
 
 import numpy as np
+from pydantic import Field, model_validator
 
 from cnpc.errors import TrajectoryError
+from cnpc.settings import MAX_COORDINATE, Point, Settings
+
+MAX_SAMPLES = 100_000
+"""The most samples a reference (and so a run) may have: 100 000 (about 13 s and 250 MB of record)."""
+MAX_REFERENCE_SPEED = 10.0
+"""m/s: a reference faster than this (60 times the Boe-Bot's top speed) is refused."""
 
 
 @dataclass(frozen=True)
@@ -81,8 +89,10 @@ class Reference:
 def _times(samples: int, sample_time: float) -> np.ndarray:
     if samples < 2:
         raise TrajectoryError(f"a reference needs at least 2 samples, got {samples}")
-    if not sample_time > 0:
-        raise TrajectoryError(f"sample_time must be positive, got {sample_time}")
+    if samples > MAX_SAMPLES:
+        raise TrajectoryError(f"a reference takes at most {MAX_SAMPLES} samples, got {samples}")
+    if not (sample_time > 0 and np.isfinite(sample_time)):
+        raise TrajectoryError(f"sample_time must be a positive finite number, got {sample_time}")
     return np.arange(samples) * sample_time
 
 
@@ -98,6 +108,8 @@ def _from_derivatives(
     xdd, ydd = d2[:, 0], d2[:, 1]
     xddd, yddd = d3[:, 0], d3[:, 1]
     speed_sq = xd**2 + yd**2
+    if not np.all(np.isfinite(speed_sq)) or np.max(speed_sq) > MAX_REFERENCE_SPEED**2:
+        raise TrajectoryError(f"the {name} is faster than {MAX_REFERENCE_SPEED:g} m/s")
     if np.any(speed_sq <= 1e-24):
         raise TrajectoryError(f"the {name} stops (zero speed), so its heading is undefined")
     v = np.sqrt(speed_sq)
@@ -209,8 +221,8 @@ def waypoints(
         raise TrajectoryError(f"waypoints need at least 2 points, got {pts.shape[0]}")
     if not np.all(np.isfinite(pts)):
         raise TrajectoryError("waypoints must be finite numbers")
-    if not speed > 0:
-        raise TrajectoryError(f"waypoint speed must be positive, got {speed}")
+    if not 0 < speed <= MAX_REFERENCE_SPEED:
+        raise TrajectoryError(f"waypoint speed must be in (0, {MAX_REFERENCE_SPEED:g}] m/s, got {speed}")
     seg = np.diff(pts, axis=0)
     seg_len = np.hypot(seg[:, 0], seg[:, 1])
     if np.any(seg_len <= 1e-12):
@@ -221,6 +233,10 @@ def waypoints(
     step = speed * sample_time
     if samples is None:
         steps = total / step
+        if not steps < MAX_SAMPLES:
+            raise TrajectoryError(
+                f"the path ({total:.4g} m at {speed:.4g} m/s) needs more than {MAX_SAMPLES} samples: raise the speed"
+            )
         samples = int(np.ceil(steps - 1e-9)) + 1
     t = _times(samples, sample_time)
     s = np.minimum(np.arange(samples) * step, total)
@@ -262,3 +278,73 @@ def square(
     if samples is None:
         samples = 4 * samples_per_side + 1
     return waypoints(corners, speed, sample_time, samples, name="square")
+
+
+# ---------------------------------------------------------------- settings ([trajectory] of a scenario)
+
+Length = Annotated[float, Field(gt=0, le=MAX_COORDINATE)]
+PositivePair = Annotated[tuple[Length, ...], Field(min_length=2, max_length=2)]
+MAX_WAYPOINTS = 10_000
+
+
+class LemniscateSettings(Settings):
+    """(5.306–5.308): x = c_x + a_x sin(2πt/P), y = c_y + a_y sin(4πt/P); 100 samples by default."""
+
+    kind: Literal["lemniscate"] = "lemniscate"
+    center: Point = (0.75, 0.0)
+    amplitude: PositivePair = (0.75, 1.0)
+    period: float = Field(50.0, gt=0, le=1e6, description="P, s")
+
+    def build(self, samples: int | None, sample_time: float) -> Reference:
+        """The reference of ``samples`` samples (default 100) at ``sample_time``."""
+        return lemniscate(samples or 100, sample_time, self.center, self.amplitude, self.period)
+
+
+class CircleSettings(Settings):
+    """(5.309–5.311): x = c_x + R cos(Ωt), y = c_y + R sin(Ωt); 130 samples by default."""
+
+    kind: Literal["circle"] = "circle"
+    center: Point = (0.0, 0.0)
+    radius: Length = Field(1.0, description="R, m")
+    angular_rate: float = Field(0.1, ge=-100, le=100, description="Ω, rad/s (negative: clockwise)")
+
+    @model_validator(mode="after")
+    def _turns(self) -> CircleSettings:
+        if self.angular_rate == 0:
+            raise ValueError("angular_rate must not be zero")
+        return self
+
+    def build(self, samples: int | None, sample_time: float) -> Reference:
+        """The reference of ``samples`` samples (default 130) at ``sample_time``."""
+        return circle(samples or 130, sample_time, self.center, self.radius, self.angular_rate)
+
+
+class SquareSettings(Settings):
+    """The square of §5.3.3 (DESIGN.md decision 1), counter-clockwise from ``origin``."""
+
+    kind: Literal["square"] = "square"
+    origin: Point = (0.0, 0.0)
+    side: Length = Field(1.0, description="side length, m")
+    samples_per_side: int = Field(16, ge=1, le=MAX_SAMPLES // 4)
+
+    def build(self, samples: int | None, sample_time: float) -> Reference:
+        """The reference of ``samples`` samples (default: once round, 4 samples_per_side + 1)."""
+        return square(samples, sample_time, self.origin, self.side, self.samples_per_side)
+
+
+class WaypointsSettings(Settings):
+    """A polyline through ``points`` at a constant path ``speed``."""
+
+    kind: Literal["waypoints"] = "waypoints"
+    points: tuple[Point, ...] = Field(min_length=2, max_length=MAX_WAYPOINTS, description="[[x, y], ...], m")
+    speed: float = Field(0.125, gt=0, le=MAX_REFERENCE_SPEED, description="path speed, m/s")
+
+    def build(self, samples: int | None, sample_time: float) -> Reference:
+        """The reference of ``samples`` samples (default: just enough to reach the last point)."""
+        return waypoints(self.points, self.speed, sample_time, samples)
+
+
+TrajectorySettings = Annotated[
+    Union[LemniscateSettings, CircleSettings, SquareSettings, WaypointsSettings], Field(discriminator="kind")
+]
+TRAJECTORY_KINDS = ("lemniscate", "circle", "square", "waypoints")

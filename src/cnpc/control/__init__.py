@@ -1,6 +1,21 @@
-"""Controllers: one object per methodology, all behind the contract of `cnpc.control.base`."""
+"""Controllers: one object per methodology, all behind the contract of `cnpc.control.base`.
 
-from cnpc.control.base import Controller, build_controller, robot_frame_error
-from cnpc.control.kanayama import KanayamaController, inverse_dynamics
+``base``       the contract (`Controller`) and what every methodology shares
+``registry``   the kinds a scenario can name, each with its settings model
+``kanayama``   Kanayama's law + inverse dynamics, the classical comparator
+"""
 
-__all__ = ["Controller", "KanayamaController", "build_controller", "inverse_dynamics", "robot_frame_error"]
+from cnpc.control.base import Controller, robot_frame_error
+from cnpc.control.kanayama import KanayamaController, KanayamaSettings, inverse_dynamics
+from cnpc.control.registry import KINDS, ControllerSettings, build_controller
+
+__all__ = [
+    "KINDS",
+    "Controller",
+    "ControllerSettings",
+    "KanayamaController",
+    "KanayamaSettings",
+    "build_controller",
+    "inverse_dynamics",
+    "robot_frame_error",
+]

@@ -15,20 +15,18 @@ never mutated by `step`.
 
 DESIGN.md writes ``reset(scenario, reference)``: here the scenario's parts a
 controller needs (its settings, the robot, Ts) are given to its constructor,
-so that controllers do not depend on the scenario schema.
+so that controllers do not depend on the scenario schema.  This module names
+no concrete controller: the kinds are listed in `cnpc.control.registry`.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from cnpc.geometry import wrap_angle
 from cnpc.trajectory import Reference
-
-if TYPE_CHECKING:
-    from cnpc.robot import RobotParams
 
 
 @runtime_checkable
@@ -70,11 +68,3 @@ def robot_frame_error(reference_pose: np.ndarray, pose: np.ndarray) -> np.ndarra
     d = qr - q
     c, s = np.cos(q[..., 2]), np.sin(q[..., 2])
     return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1], wrap_angle(d[..., 2])], axis=-1)
-
-
-def build_controller(settings: Any, robot: RobotParams, sample_time: float) -> Controller:
-    """The controller that ``settings`` (a scenario's ``[controller]`` table) describes."""
-    from cnpc.control.kanayama import KanayamaController
-
-    builders = {"kanayama": KanayamaController}
-    return builders[settings.kind](settings, robot, sample_time)

@@ -29,17 +29,30 @@ held over a sample when the disturbance is zero.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Literal
 
 import numpy as np
+from pydantic import Field
 
 from cnpc.control.base import robot_frame_error
 from cnpc.geometry import mean_body_speeds
 from cnpc.robot import RobotParams, body_torques, wheel_torques
+from cnpc.settings import Settings
 from cnpc.trajectory import Reference
 
-if TYPE_CHECKING:
-    from cnpc.scenario import Kanayama
+
+class KanayamaSettings(Settings):
+    """Settings of the classical comparator (``[controller]`` with ``kind = "kanayama"``).
+
+    Gains are in the units of (5.214): k_x in 1/s, k_y in 1/m², k_θ in 1/m,
+    each in (0, 10⁴].  The defaults are the best of a 5 × 5 × 5 grid over the
+    three case studies (``benchmarks/tune_kanayama.py``).
+    """
+
+    kind: Literal["kanayama"] = "kanayama"
+    kx: float = Field(1.5, gt=0, le=1e4, description="k_x, 1/s")
+    ky: float = Field(25.0, gt=0, le=1e4, description="k_y, 1/m^2")
+    ktheta: float = Field(8.0, gt=0, le=1e4, description="k_θ, 1/m")
 
 
 def inverse_dynamics(
@@ -91,7 +104,7 @@ class KanayamaController:
 
     Parameters
     ----------
-    settings : cnpc.scenario.Kanayama
+    settings : KanayamaSettings
         Gains k_x (1/s), k_y (1/m²), k_θ (1/m).
     robot : RobotParams
     sample_time : float
@@ -99,9 +112,8 @@ class KanayamaController:
 
     Examples
     --------
-    >>> from cnpc.scenario import Kanayama
     >>> from cnpc.trajectory import circle
-    >>> ctrl = KanayamaController(Kanayama(), RobotParams(), 0.5)
+    >>> ctrl = KanayamaController(KanayamaSettings(), RobotParams(), 0.5)
     >>> ref = circle()
     >>> state = ctrl.reset(ref, ref.pose[0])
     >>> state, tau, info = ctrl.step(state, ref.pose[0], 0)
@@ -111,7 +123,7 @@ class KanayamaController:
 
     name = "kanayama"
 
-    def __init__(self, settings: Kanayama, robot: RobotParams, sample_time: float) -> None:
+    def __init__(self, settings: KanayamaSettings, robot: RobotParams, sample_time: float) -> None:
         self.settings = settings
         self.robot = robot
         self.sample_time = sample_time

@@ -4,8 +4,9 @@ The BASIC Stamp 2 runs a lookup table: for each sample it sends N_P pulse pairs
 (left servo on pin 13, right servo on pin 12, PULSOUT then PAUSE 20, §7.2.1),
 so that each sample lasts Ts.  `servo_table` converts recorded wheel speeds
 with `cnpc.hardware.servo`; `pbasic_program` writes the PBASIC 2.5 program;
-`export_run` does both for a results folder and writes the program, a CSV of
-the table and a plot of the duration arguments (Figs. 7.9, 7.13, 7.21).
+`write_export` does both and writes the program, a CSV of the table and a
+plot of the duration arguments (Figs. 7.9, 7.13, 7.21);
+`cnpc.pipeline.export_boebot` does it for a results folder.
 
 Which speed is sent.  The servos hold a speed; the simulated wheel speed
 changes linearly over a sample (torques are held), so the speed that covers
@@ -28,7 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cnpc.errors import CnpcError
+from cnpc.errors import CnpcError, OutputError
+from cnpc.folders import check_path, claim, owns
 from cnpc.hardware.servo import ServoCurve, clamp_rpm, duration_argument, pulses_per_sample, wheel_rpm
 
 EEPROM_BYTES = 2048
@@ -232,89 +234,48 @@ class Export:
     table: ServoTable
 
 
-def _read_run(run_dir: Path) -> tuple[np.ndarray, float, float, str]:
-    """Wheel speeds (K, 2), Ts, r and the run's name from a results folder."""
-    from cnpc.errors import ScenarioError
-    from cnpc.scenario import load_scenario
-    from cnpc.simulate import CSV_COLUMNS
-
-    if not run_dir.is_dir():
-        raise ExportError(f"{run_dir}: no such results folder")
-    csv = run_dir / "trajectory.csv"
-    scenario_file = run_dir / "scenario.toml"
-    for path in (csv, scenario_file):
-        if not path.is_file():
-            raise ExportError(f"{run_dir}: not a cnpc results folder (no {path.name})")
-    try:
-        scenario = load_scenario(scenario_file)
-    except ScenarioError as exc:
-        raise ExportError(str(exc)) from None
-    try:
-        header = csv.read_text().splitlines()[0].split(",")
-        data = np.loadtxt(csv, delimiter=",", skiprows=1, ndmin=2)
-    except (OSError, IndexError, ValueError, UnicodeDecodeError) as exc:
-        raise ExportError(f"{csv}: cannot be read ({exc})") from None
-    if header != CSV_COLUMNS or data.shape[1] != len(CSV_COLUMNS):
-        raise ExportError(f"{csv}: not a cnpc trajectory (unexpected columns)")
-    speeds = data[:, [CSV_COLUMNS.index("wheel_speed_right"), CSV_COLUMNS.index("wheel_speed_left")]]
-    return speeds, scenario.simulation.sample_time, scenario.robot.wheel_radius, scenario.name
-
-
-def _refuse_foreign(path: Path) -> None:
-    if path.exists():
-        try:
-            ours = path.read_text(errors="replace").startswith(HEADER)
-        except OSError:
-            ours = False
-        if not ours:
-            raise ExportError(f"{path}: exists and was not written by cnpc; choose another --out")
-
-
-def export_run(
-    run_dir: str | Path, out: str | Path | None = None, curve: ServoCurve | None = None, reverse: bool = False
+def write_export(
+    speeds: np.ndarray,
+    sample_time: float,
+    wheel_radius: float,
+    name: str,
+    target: Path,
+    curve: ServoCurve | None = None,
+    reverse: bool = False,
 ) -> Export:
-    """Export a results folder's wheel speeds as a BS2 program, a CSV table and a plot.
+    """Write the program for wheel ``speeds`` (K, 2) to ``target`` (``.bs2``), its table (``.csv``) and plot (``.png``).
 
-    Parameters
-    ----------
-    run_dir : path
-        A folder written by ``cnpc run``.
-    out : path, optional
-        The program file (default ``RUN_DIR/boebot.bs2``); the table goes
-        beside it as ``.csv`` and the plot as ``.png``.
-    curve : ServoCurve, optional
-        The servos' curve (default: the thesis's, 7.4).
-    reverse : bool
-        Parallax's wiring instead of the thesis's signs (see `servo_table`).
-
-    Returns
-    -------
-    Export
+    The three files are written whole or not at all, and a file in their
+    place is replaced only if cnpc wrote it and nobody has changed it since
+    (`cnpc.folders.owns`); the folder's manifest records them.  Reading a
+    results folder is `cnpc.pipeline.export_boebot`'s job.
 
     Raises
     ------
     ExportError
-        Bad folder, a program that would not fit in the EEPROM, or an output
-        path that holds a file cnpc did not write.  Nothing is written then.
+        A program that would not fit in the EEPROM, or an output path that
+        cannot be written or holds a file cnpc did not write.
     """
     from cnpc.plots import plot_servo_table
 
-    run = Path(run_dir)
-    speeds, sample_time, radius, name = _read_run(run)
-    table = servo_table(speeds, sample_time, radius, curve, reverse)
-    program = pbasic_program(table, name)
-    target = Path(out) if out is not None else run / "boebot.bs2"
     if target.suffix.lower() != ".bs2":
         raise ExportError(f"{target}: the program file must end in .bs2")
+    try:
+        check_path(target)
+    except OutputError as exc:
+        raise ExportError(str(exc)) from None
+    table = servo_table(speeds, sample_time, wheel_radius, curve, reverse)
+    program = pbasic_program(table, name)
     csv_path, png_path = target.with_suffix(".csv"), target.with_suffix(".png")
-    _refuse_foreign(target)
-    for path in (csv_path, png_path):
-        if path.exists() and not target.exists():
-            raise ExportError(f"{path}: exists and was not written by cnpc; choose another --out")
-    target.parent.mkdir(parents=True, exist_ok=True)
+    for path in (target, csv_path, png_path):
+        if os.path.lexists(path) and not owns(path):
+            raise ExportError(
+                f"{path}: exists and was not written by cnpc (or was changed since); choose another --out"
+            )
     figure = plot_servo_table(table, title=f"{name}: PULSOUT duration arguments").figure
     staged: list[tuple[Path, Path]] = []
     try:
+        target.parent.mkdir(parents=True, exist_ok=True)
         for final, writer in (
             (csv_path, lambda p: p.write_text(table.to_csv())),
             (png_path, lambda p: figure.savefig(p, dpi=110, format="png")),
@@ -327,8 +288,10 @@ def export_run(
         for tmp, final in staged:
             os.chmod(tmp, 0o644)
             os.replace(tmp, final)
-    except BaseException:
+        claim([csv_path, png_path, target])
+    except OSError as exc:
+        raise ExportError(f"{target}: cannot be written ({exc.strerror or type(exc).__name__})") from None
+    finally:
         for tmp, _ in staged:
             tmp.unlink(missing_ok=True)
-        raise
     return Export(target, csv_path, png_path, table)

@@ -48,23 +48,27 @@ class ExcitationSettings(Settings):
         APRBS / PRBS wheel-torque amplitude, N m.
     radius : float
         Beyond this distance from the start the set-points turn the robot back, m.
+
+    Bounds (beyond them a value is meaningless for a small robot and is
+    refused): max_speed ≤ 10 m/s, max_turn ≤ 100 rad/s, hold ≤ 10 000 samples,
+    dither ≤ 10, amplitude ≤ 100 N m, radius ≤ 1000 m.
     """
 
     kind: Literal["setpoints", "aprbs", "prbs"] = "setpoints"
-    max_speed: float = Field(0.3, gt=0)
-    max_turn: float = Field(1.0, gt=0)
+    max_speed: float = Field(0.3, gt=0, le=10)
+    max_turn: float = Field(1.0, gt=0, le=100)
     hold: tuple[int, ...] = Field((2, 6), min_length=2, max_length=2)
     gain: float = Field(0.5, gt=0, le=1)
     dither: tuple[float, ...] = Field((0.01, 0.15), min_length=2, max_length=2)
-    amplitude: float = Field(0.005, gt=0)
-    radius: float = Field(1.5, gt=0)
+    amplitude: float = Field(0.005, gt=0, le=100)
+    radius: float = Field(1.5, gt=0, le=1000)
 
     @model_validator(mode="after")
     def _hold_range(self) -> ExcitationSettings:
-        if not 1 <= self.hold[0] <= self.hold[1]:
-            raise ValueError("hold must be [min, max] samples with 1 <= min <= max")
-        if min(self.dither) < 0:
-            raise ValueError("dither must be non-negative")
+        if not 1 <= self.hold[0] <= self.hold[1] <= 10_000:
+            raise ValueError("hold must be [min, max] samples with 1 <= min <= max <= 10000")
+        if min(self.dither) < 0 or max(self.dither) > 10:
+            raise ValueError("dither must be in [0, 10]")
         return self
 
 

@@ -25,13 +25,13 @@ needs is ``(q(k−1), q(k), τ(k−1))``.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 from cnpc._jax import jax, jnp
 from cnpc.nn.elman import ElmanParams, ElmanState, elman_step
 
-FORMS = ("body", "thesis")
-N_INPUTS = {"body": 6, "thesis": 5}
 N_OUTPUTS = 3
 
 
@@ -60,40 +60,98 @@ def pose_scale(model: PostureModel) -> jnp.ndarray:
     return jnp.stack([position, position, model.out_std[2]])
 
 
-def _rotate(theta: jnp.ndarray, xy: jnp.ndarray) -> jnp.ndarray:
-    c, s = jnp.cos(theta), jnp.sin(theta)
-    return jnp.stack([c * xy[0] - s * xy[1], s * xy[0] + c * xy[1]])
+def _rotate(theta: Any, xy: Any, xp: Any = jnp) -> Any:
+    c, s = xp.cos(theta), xp.sin(theta)
+    return xp.stack([c * xy[0] - s * xy[1], s * xy[0] + c * xy[1]])
 
 
-def raw_inputs(
-    form: str, q_prev: jnp.ndarray, q: jnp.ndarray, tau_prev: jnp.ndarray, tau: jnp.ndarray, ts: float
-) -> jnp.ndarray:
-    """The form's input vector G(k) before normalisation."""
-    if form == "thesis":
-        return jnp.concatenate([tau, q])
-    d = q - q_prev
-    heading = q_prev[2] + 0.5 * d[2]
-    v_hat = (d[0] * jnp.cos(heading) + d[1] * jnp.sin(heading)) / ts
-    return jnp.concatenate([tau, tau_prev, jnp.stack([v_hat, d[2] / ts])])
+@dataclass(frozen=True)
+class Form(ABC):
+    """What the identifier's network sees and says: its inputs, its target, how a pose follows.
+
+    A form is chosen once (`FORMS`) and handed to every stage, which never asks
+    which form it holds.  Forms are hashable, so jit-compiled functions take
+    them as static arguments.  Every method works on JAX arrays (``xp=jnp``,
+    the default) and, with ``xp=numpy``, on NumPy arrays (the on-line learner's
+    path, `cnpc.identify.online`).
+
+    Attributes
+    ----------
+    name : str
+        ``"body"`` or ``"thesis"``, as in scenario files and identifier files.
+    n_inputs : int
+        Length of the input vector G(k).
+    """
+
+    name: str
+    n_inputs: int
+
+    def __str__(self) -> str:
+        return self.name
+
+    @abstractmethod
+    def raw_inputs(self, q_prev: Any, q: Any, tau_prev: Any, tau: Any, ts: float, xp: Any = jnp) -> Any:
+        """The input vector G(k) before normalisation, ``(n_inputs,)``."""
+
+    @abstractmethod
+    def raw_target(self, q: Any, q_next: Any, xp: Any = jnp) -> Any:
+        """The training target of the pattern at k before normalisation, ``(3,)``."""
+
+    @abstractmethod
+    def compose(self, q: Any, raw_out: Any, xp: Any = jnp) -> Any:
+        """The predicted pose q_m(k+1) from q(k) and the denormalised output ``(3,)``."""
+
+    @abstractmethod
+    def output_jacobian(self, q: Any, xp: Any = jnp) -> Any:
+        """∂compose/∂raw_out at q(k), ``(3, 3)``: turns output-space derivatives into pose-space ones."""
 
 
-def raw_target(form: str, q: jnp.ndarray, q_next: jnp.ndarray) -> jnp.ndarray:
-    """The form's training target for the pattern at k, before normalisation."""
-    if form == "thesis":
+@dataclass(frozen=True)
+class _ThesisForm(Form):
+    """§4.3.2: G(k) = [τ_R, τ_L, x, y, θ], output the absolute pose q_m(k+1)."""
+
+    def raw_inputs(self, q_prev: Any, q: Any, tau_prev: Any, tau: Any, ts: float, xp: Any = jnp) -> Any:
+        return xp.concatenate([tau, q])
+
+    def raw_target(self, q: Any, q_next: Any, xp: Any = jnp) -> Any:
         return q_next
-    d = q_next - q
-    return jnp.concatenate([_rotate(-q[2], d[:2]), d[2:]])
 
-
-def compose(form: str, q: jnp.ndarray, raw_out: jnp.ndarray) -> jnp.ndarray:
-    """The predicted pose q_m(k+1) from q(k) and the denormalised output."""
-    if form == "thesis":
+    def compose(self, q: Any, raw_out: Any, xp: Any = jnp) -> Any:
         return raw_out
-    return jnp.concatenate([q[:2] + _rotate(q[2], raw_out[:2]), q[2:] + raw_out[2:]])
+
+    def output_jacobian(self, q: Any, xp: Any = jnp) -> Any:
+        return xp.eye(3)
+
+
+@dataclass(frozen=True)
+class _BodyForm(Form):
+    """DESIGN.md decision 10: speeds in, the robot-frame pose increment out."""
+
+    def raw_inputs(self, q_prev: Any, q: Any, tau_prev: Any, tau: Any, ts: float, xp: Any = jnp) -> Any:
+        d = q - q_prev
+        heading = q_prev[2] + 0.5 * d[2]
+        v_hat = (d[0] * xp.cos(heading) + d[1] * xp.sin(heading)) / ts
+        return xp.concatenate([tau, tau_prev, xp.stack([v_hat, d[2] / ts])])
+
+    def raw_target(self, q: Any, q_next: Any, xp: Any = jnp) -> Any:
+        d = q_next - q
+        return xp.concatenate([_rotate(-q[2], d[:2], xp), d[2:]])
+
+    def compose(self, q: Any, raw_out: Any, xp: Any = jnp) -> Any:
+        return xp.concatenate([q[:2] + _rotate(q[2], raw_out[:2], xp), q[2:] + raw_out[2:]])
+
+    def output_jacobian(self, q: Any, xp: Any = jnp) -> Any:
+        c, s = xp.cos(q[2]), xp.sin(q[2])
+        return xp.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+BODY = _BodyForm("body", 6)
+THESIS = _ThesisForm("thesis", 5)
+FORMS: dict[str, Form] = {form.name: form for form in (BODY, THESIS)}
 
 
 def normalised_output(
-    form: str,
+    form: Form,
     ts: float,
     model: PostureModel,
     state: ElmanState,
@@ -103,12 +161,12 @@ def normalised_output(
     tau: jnp.ndarray,
 ) -> tuple[jnp.ndarray, ElmanState, jnp.ndarray]:
     """The cell on the normalised inputs: normalised output O(k), next recurrent state, hidden net inputs."""
-    g = (raw_inputs(form, q_prev, q, tau_prev, tau, ts) - model.in_mean) / model.in_std
+    g = (form.raw_inputs(q_prev, q, tau_prev, tau, ts) - model.in_mean) / model.in_std
     return elman_step(model.params, model.alpha, model.beta, g, state)
 
 
 def step(
-    form: str,
+    form: Form,
     ts: float,
     model: PostureModel,
     state: ElmanState,
@@ -119,11 +177,11 @@ def step(
 ) -> tuple[jnp.ndarray, ElmanState, jnp.ndarray]:
     """One sample: q_m(k+1), the next recurrent state, and the hidden net inputs."""
     out, new_state, net = normalised_output(form, ts, model, state, q_prev, q, tau_prev, tau)
-    return compose(form, q, out * model.out_std + model.out_mean), new_state, net
+    return form.compose(q, out * model.out_std + model.out_mean), new_state, net
 
 
 def rollout(
-    form: str,
+    form: Form,
     ts: float,
     model: PostureModel,
     state: ElmanState,
@@ -148,7 +206,7 @@ def rollout(
 
 
 def thesis_jacobian(
-    form: str,
+    form: Form,
     ts: float,
     model: PostureModel,
     state: ElmanState,
@@ -168,15 +226,11 @@ def thesis_jacobian(
     h = jnp.tanh(0.5 * net)
     dout_dg = model.params.W @ (0.5 * (1.0 - h**2)[:, None] * model.params.VH[:, :2])  # (3, 2), normalised
     raw = model.out_std[:, None] * dout_dg / model.in_std[None, :2]
-    if form == "thesis":
-        return raw
-    c, s = jnp.cos(q[2]), jnp.sin(q[2])
-    rotation = jnp.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return rotation @ raw
+    return form.output_jacobian(q) @ raw
 
 
 def exact_jacobian(
-    form: str,
+    form: Form,
     ts: float,
     model: PostureModel,
     state: ElmanState,
@@ -190,7 +244,7 @@ def exact_jacobian(
 
 
 def rollout_jacobian(
-    form: str,
+    form: Form,
     ts: float,
     model: PostureModel,
     state: ElmanState,

@@ -1,0 +1,56 @@
+"""A cache of trained identifiers, keyed on everything that changes the training's result."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+from cnpc.identify.model import FILE_VERSION, Identifier
+from cnpc.identify.series import Progress
+from cnpc.identify.settings import IdentifierSettings
+from cnpc.identify.training import train
+from cnpc.robot import Plant
+
+
+def cache_key(plant: Plant, settings: IdentifierSettings, seed: int) -> str:
+    """A key that changes with anything that changes the trained identifier."""
+    blob = {
+        "version": FILE_VERSION,
+        "robot": plant.robot.model_dump(mode="json"),
+        "disturbance": plant.disturbance.model_dump(mode="json"),
+        "sample_time": plant.sample_time,
+        "integrator": [plant.integrator, plant.substeps],
+        "settings": settings.model_dump(mode="json"),
+        "seed": settings.seed if settings.seed is not None else seed,
+    }
+    return hashlib.sha256(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:20]
+
+
+def default_cache_dir() -> Path:
+    """``$CNPC_CACHE_DIR``, else ``$XDG_CACHE_HOME/cnpc``, else ``~/.cache/cnpc``."""
+    if "CNPC_CACHE_DIR" in os.environ:
+        return Path(os.environ["CNPC_CACHE_DIR"])
+    base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
+    return base / "cnpc"
+
+
+def load_or_train(
+    plant: Plant,
+    settings: IdentifierSettings,
+    seed: int,
+    cache_dir: Path | None = None,
+    progress: Progress | None = None,
+) -> Identifier:
+    """The cached identifier for these settings, training (and caching) it on a miss.
+
+    A corrupt cache entry is an error naming the file, never silently retrained over.
+    """
+    folder = (cache_dir or default_cache_dir()) / "identifiers"
+    path = folder / f"{cache_key(plant, settings, seed)}.npz"
+    if path.exists():
+        return Identifier.load(path, plant.robot, plant.sample_time)
+    ident, _, _ = train(plant, settings, seed, progress)
+    ident.save(path)
+    return ident

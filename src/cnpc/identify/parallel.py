@@ -1,0 +1,123 @@
+"""The parallel stage (Fig. 4.6): the network's own poses fed back.
+
+``parallel = "thesis"`` updates one step at a time along a free run of the
+whole training sequence, back-propagating through that step only (as the
+thesis does; it diverges easily).  ``parallel = "windows"`` (the default)
+starts a free run of ``window`` samples (5, the controllers' horizon) from the
+measured history at every sample and back-propagates through the whole window,
+with a smaller learning rate.  Both back-track: an epoch that more than
+triples the error is undone and the rate halved.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import numpy as np
+
+from cnpc._jax import jax, jnp
+from cnpc.identify.patterns import Patterns, pose_mse
+from cnpc.identify.series import Progress, annealed, series_pass, sgd, zeros_like
+from cnpc.identify.settings import IdentifierSettings
+from cnpc.identify.validate import window_mse, window_starts
+from cnpc.nn import posture
+from cnpc.nn.elman import zero_state
+
+
+def one_step_pose_loss(
+    form: posture.Form, ts: float, model, params, state, q_prev, q, tau_prev, tau, q_next
+) -> tuple[jnp.ndarray, tuple]:
+    """½‖(q_m(k+1) − q(k+1)) / pose_scale‖² with ``params`` in ``model``; aux: (prediction, next state)."""
+    m = model._replace(params=params)
+    pred, new_state, _ = posture.step(form, ts, m, state, q_prev, q, tau_prev, tau)
+    return 0.5 * jnp.sum(((pred - q_next) / posture.pose_scale(m)) ** 2), (pred, new_state)
+
+
+@partial(jax.jit, static_argnums=(0, 1))
+def thesis_parallel_epoch(form: posture.Form, ts: float, model, velocity, data, rate: float, momentum: float) -> tuple:
+    """The thesis's parallel stage: a free run, one-step back-propagation at each sample."""
+
+    loss = partial(one_step_pose_loss, form, ts, model)
+
+    def body(carry, pattern):
+        params, vel, state, q_prev, q = carry
+        _, _, tau_prev, tau, q_next = pattern
+        (_, (pred, new_state)), grads = jax.value_and_grad(loss, has_aux=True)(
+            params, state, q_prev, q, tau_prev, tau, q_next
+        )
+        params, vel = sgd(params, vel, grads, rate, momentum)
+        pred = jax.lax.stop_gradient(pred)
+        return (params, vel, jax.lax.stop_gradient(new_state), q, pred), pred
+
+    nh = model.alpha.shape[0]
+    init = (model.params, velocity, zero_state(nh), data[0][0], data[1][0])
+    (params, velocity, *_), preds = jax.lax.scan(body, init, data)
+    return params, velocity, pose_mse(preds, data[4])
+
+
+@partial(jax.jit, static_argnums=(0, 1, 2))
+def window_epoch(
+    form: posture.Form, ts: float, window: int, model, velocity, data, states, starts, rate, momentum
+) -> tuple:
+    """Parallel stage through free-run windows: one update per window, gradients through the window."""
+    q_prev, q, tau_prev, tau, q_next = data
+
+    def loss(params, s):
+        m = model._replace(params=params)
+        st = jax.tree.map(lambda a: a[s], states)
+        taus = jax.lax.dynamic_slice_in_dim(tau, s, window)
+        pred = posture.rollout(form, ts, m, st, q_prev[s], q[s], tau_prev[s], taus)[0]
+        err = pred - jax.lax.dynamic_slice_in_dim(q_next, s, window)
+        return 0.5 * jnp.mean(jnp.sum((err / posture.pose_scale(m)) ** 2, axis=-1)), jnp.sum(err**2, axis=-1)
+
+    def body(carry, s):
+        params, vel = carry
+        (_, sq_err), grads = jax.value_and_grad(loss, has_aux=True)(params, s)
+        params, vel = sgd(params, vel, grads, rate, momentum)
+        return (params, vel), sq_err
+
+    (params, velocity), errors = jax.lax.scan(body, (model.params, velocity), starts)
+    return params, velocity, jnp.mean(errors)
+
+
+def train_parallel(
+    settings: IdentifierSettings,
+    model: posture.PostureModel,
+    patterns: Patterns,
+    ts: float,
+    progress: Progress | None = None,
+) -> tuple[posture.PostureModel, np.ndarray]:
+    """The whole stage from the series-parallel ``model``; returns the model and the learning curve."""
+    form, data = settings.posture_form, patterns.device_arrays()
+    curve: list[float] = []
+    velocity = zeros_like(model.params)
+    starts = jnp.asarray(window_starts(patterns.count, settings.window))
+    epochs = settings.parallel_epochs if settings.parallel != "none" else 0
+    # Backtracking: an epoch that more than triples the error is undone and the rate halved
+    # (measured: without it, one seed in five blows up at the first epoch and never recovers).
+    best_mse, best_params, scale = np.inf, model.params, 1.0
+    if epochs:
+        best_mse = window_mse(form, ts, model, patterns, settings.window)
+    for epoch in range(epochs):
+        rate = scale * annealed(settings.parallel_rate, settings.rate_decay, epoch, epochs)
+        if settings.parallel == "thesis":
+            params, velocity, mse = thesis_parallel_epoch(form, ts, model, velocity, data, rate, settings.momentum)
+        else:
+            _, states = series_pass(form, ts, model, data)
+            params, velocity, mse = window_epoch(form, ts, settings.window, model, velocity, data, states,
+                                                 starts, rate, settings.momentum)  # fmt: skip
+        mse = float(mse)
+        curve.append(mse)
+        if not np.isfinite(mse) or mse > 3.0 * best_mse:
+            model, velocity, scale = model._replace(params=best_params), zeros_like(best_params), 0.5 * scale
+        else:
+            model = model._replace(params=params)
+            if mse < best_mse:
+                best_mse, best_params = mse, params
+        if progress:
+            progress("parallel", epoch + 1, epochs, mse)
+        if best_mse < settings.parallel_mse:
+            break
+    if curve and not curve[-1] <= 1.5 * best_mse:
+        model = model._replace(params=best_params)  # ended on a bad epoch: take the best one
+    return model, np.array(curve)

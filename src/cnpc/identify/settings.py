@@ -1,0 +1,111 @@
+"""The identifier's settings (``[identifier]`` of a scenario), owned here beside the code that reads them."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from cnpc.nn import posture
+from cnpc.nn.excitation import ExcitationSettings
+from cnpc.settings import Settings
+
+MAX_HIDDEN = 64
+MAX_EPOCHS = 100_000
+MAX_SAMPLES = 100_000
+MAX_WINDOW = 100
+
+
+class IdentifierSettings(Settings):
+    """How the posture identifier is built and trained (``[identifier]``).
+
+    Attributes
+    ----------
+    form : {"body", "thesis"}
+        See `cnpc.nn.posture`; `posture_form` is the form object itself.
+    hidden : int
+        Hidden (and context) units (6, as the thesis's 5-6-6-3), at most 64.
+    alpha, beta : float, optional
+        Context gains of (4.3), the same for every unit; by default each unit
+        draws its own from the seed, uniform in (0, 1).
+    learning_rate : float, optional
+        Series-parallel rate; default 0.1 (the thesis's) for the thesis form,
+        0.05 for the body form.  At most 10: beyond it every update diverges.
+    momentum : float
+        Momentum of the updates (§4.3.5); 0 is plain Appendix D.
+    rate_decay : float
+        Each stage's learning rate decays geometrically from its initial value
+        to this fraction of it at the stage's last epoch (1: constant, as the
+        thesis; 0.03 by default, which removes most of per-pattern SGD's noise).
+    restarts, restart_epochs : int
+        The series-parallel stage starts from ``restarts`` random weight draws,
+        trains each for ``restart_epochs`` and keeps the best (by training
+        MSE): per-pattern back-propagation on a recurrent cell is sensitive to
+        its initial weights (measured: one draw in four ends 5-10× worse).
+    series_epochs, series_mse : int, float
+        Series-parallel stage: epoch limit and the MSE (4.10) bound that stops it.
+    parallel : {"windows", "thesis", "none"}
+        The parallel stage (`cnpc.identify.parallel`).
+    parallel_epochs, parallel_mse : int, float
+        Its epoch limit and MSE bound (on the parallel stage's own error).
+    parallel_learning_rate : float, optional
+        Default: ``learning_rate / 25`` (0.002 for the body form): a window's
+        gradient sums five steps' sensitivities.
+    window : int
+        Free-run window of ``parallel = "windows"`` and of the validation,
+        samples; at most half the shorter data set.
+    train_samples, test_samples : int
+        Excitation lengths (1000 by default; the thesis used 125), 10 to 100 000.
+    seed : int, optional
+        Seed of the weights, α, β and the training excitation (the test set
+        uses seed + 1), 0 to 2³¹ − 2; default: the scenario's ``simulation.seed``.
+    excitation : ExcitationSettings
+    """
+
+    form: Literal["body", "thesis"] = "body"
+    hidden: int = Field(6, ge=1, le=MAX_HIDDEN)
+    alpha: float | None = Field(None, gt=0, lt=1)
+    beta: float | None = Field(None, gt=0, lt=1)
+    learning_rate: float | None = Field(None, gt=0, le=10)
+    momentum: float = Field(0.0, ge=0, lt=1)
+    rate_decay: float = Field(0.03, gt=0, le=1)
+    restarts: int = Field(4, ge=1, le=100)
+    restart_epochs: int = Field(60, ge=1, le=MAX_EPOCHS)
+    series_epochs: int = Field(500, ge=1, le=MAX_EPOCHS)
+    series_mse: float = Field(0.0, ge=0)
+    parallel: Literal["windows", "thesis", "none"] = "windows"
+    parallel_epochs: int = Field(500, ge=0, le=MAX_EPOCHS)
+    parallel_mse: float = Field(0.0, ge=0)
+    parallel_learning_rate: float | None = Field(None, gt=0, le=10)
+    window: int = Field(5, ge=1, le=MAX_WINDOW)
+    train_samples: int = Field(1000, ge=10, le=MAX_SAMPLES)
+    test_samples: int = Field(1000, ge=10, le=MAX_SAMPLES)
+    seed: int | None = Field(None, ge=0, le=2**31 - 2)
+    excitation: ExcitationSettings = Field(default_factory=ExcitationSettings)
+
+    @model_validator(mode="after")
+    def _window_fits(self) -> IdentifierSettings:
+        shortest = min(self.train_samples, self.test_samples)
+        if self.window > shortest // 2:
+            raise ValueError(
+                f"window ({self.window} samples) must be at most half the shorter data set "
+                f"({shortest} samples): raise train_samples and test_samples or shorten the window"
+            )
+        return self
+
+    @property
+    def posture_form(self) -> posture.Form:
+        """The form object named by ``form``."""
+        return posture.FORMS[self.form]
+
+    @property
+    def rate(self) -> float:
+        """The series-parallel learning rate in force."""
+        if self.learning_rate is not None:
+            return self.learning_rate
+        return 0.1 if self.form == "thesis" else 0.05
+
+    @property
+    def parallel_rate(self) -> float:
+        """The parallel-stage learning rate in force."""
+        return self.parallel_learning_rate if self.parallel_learning_rate is not None else self.rate / 25

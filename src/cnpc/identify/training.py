@@ -1,0 +1,114 @@
+"""Off-line training: excite the plant, run both stages, validate on a fresh excitation.
+
+Learning is back-propagation with one weight update per pattern, as in
+Appendix D, in two stages: series-parallel (`cnpc.identify.series`), then
+parallel (`cnpc.identify.parallel`).  Each stage runs until its MSE (4.10)
+falls below a bound or an epoch limit; the learning curves are recorded.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from cnpc._jax import jax, jnp
+from cnpc.identify.model import Identifier, IdentifierError
+from cnpc.identify.parallel import train_parallel
+from cnpc.identify.patterns import Patterns
+from cnpc.identify.series import Progress, train_series
+from cnpc.identify.settings import IdentifierSettings
+from cnpc.identify.validate import evaluate
+from cnpc.nn.excitation import excite
+from cnpc.robot import Plant
+
+THESIS_MSE = {"series_parallel": 4.5e-4, "series_parallel_epochs": 2230, "parallel": 6.9e-6, "parallel_epochs": 3766}
+
+
+@dataclass(frozen=True)
+class TrainingReport:
+    """Learning curves (MSE (4.10) per epoch) and figures of one training.
+
+    ``wall_s`` is the only figure that depends on the machine; `summary` keeps
+    it in its own ``timing`` block so that everything else can be compared
+    exactly between runs.
+    """
+
+    series_curve: np.ndarray
+    parallel_curve: np.ndarray
+    train: dict[str, Any]
+    test: dict[str, Any]
+    wall_s: float
+
+    def summary(self) -> dict[str, Any]:
+        """The ``identify.json`` content."""
+        return {
+            "series_parallel": {"epochs": int(self.series_curve.size), "mse": _last(self.series_curve)},
+            "parallel": {"epochs": int(self.parallel_curve.size), "mse": _last(self.parallel_curve)},
+            "train": self.train,
+            "test": self.test,
+            "thesis": THESIS_MSE,
+            "timing": {"wall_s": self.wall_s},
+        }
+
+
+def _last(curve: np.ndarray) -> float | None:
+    return float(curve[-1]) if curve.size else None
+
+
+def _finite(value: Any) -> bool:
+    if isinstance(value, dict):
+        return all(_finite(v) for v in value.values())
+    return not isinstance(value, float) or bool(np.isfinite(value))
+
+
+def train(
+    plant: Plant,
+    settings: IdentifierSettings,
+    seed: int,
+    progress: Progress | None = None,
+) -> tuple[Identifier, TrainingReport, dict[str, Patterns]]:
+    """Excite the plant, train both stages, validate on a fresh excitation.
+
+    Parameters
+    ----------
+    plant : Plant
+        The robot to identify (its disturbance is part of the data).
+    settings : IdentifierSettings
+    seed : int
+        Used when ``settings.seed`` is None.
+    progress : callable, optional
+        ``progress(stage, epoch, epochs, mse)`` after each epoch.
+
+    Returns
+    -------
+    identifier, report, data
+        ``data`` holds the ``"train"`` and ``"test"`` patterns.
+
+    Raises
+    ------
+    IdentifierError
+        If training diverged (non-finite weights or figures): lower the learning rates.
+    """
+    start = time.perf_counter()
+    seed = settings.seed if settings.seed is not None else seed
+    form, ts = settings.posture_form, plant.sample_time
+    train_data = Patterns.from_excitation(excite(plant, settings.train_samples, settings.excitation, seed))
+    test_data = Patterns.from_excitation(excite(plant, settings.test_samples, settings.excitation, seed + 1))
+    model, draw, series_curve = train_series(settings, train_data, ts, seed, progress)
+    model, parallel_curve = train_parallel(settings, model, train_data, ts, progress)
+    if not all(bool(jnp.all(jnp.isfinite(a))) for a in jax.tree.leaves(model)):
+        raise IdentifierError(
+            f"identifier training diverged (non-finite weights) at learning rate {settings.rate:g}: lower it"
+        )
+    report_train = evaluate(form, ts, model, train_data, settings.window)
+    report_test = evaluate(form, ts, model, test_data, settings.window)
+    if not (_finite(report_train) and _finite(report_test)):
+        raise IdentifierError("identifier training diverged (its predictions overflow): lower the learning rates")
+    wall = time.perf_counter() - start
+    report = TrainingReport(series_curve, parallel_curve, report_train, report_test, wall)
+    meta = {"seed": seed, "weight_draw": draw, "settings": settings.model_dump(mode="json"), **report.summary()}
+    ident = Identifier(form, model, ts, plant.robot, meta)
+    return ident, report, {"train": train_data, "test": test_data}
