@@ -2,7 +2,7 @@
 
 Scores each (k_x, k_y, k_θ) by the sum over cases and components of
 log(MSE / reference MSE), the references being the tuned Kanayama figures of
-DESIGN.md, and prints the best few.  The defaults of `cnpc.scenario.Kanayama`
+DESIGN.md, and prints the best few.  The defaults of `cnpc.control.KanayamaSettings`
 come from this run::
 
     python benchmarks/tune_kanayama.py

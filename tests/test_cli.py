@@ -125,7 +125,10 @@ def test_identify_writes_identifier_report_and_plots(tmp_path):
     assert report["series_parallel"]["epochs"] == 20 and report["parallel"]["epochs"] == 5
     for key in ("mse_one_step", "mse_parallel", "five_step_error_m"):
         assert key in report["test"]
-    assert report["thesis"]["parallel"] == 6.9e-6 and report["timing"]["wall_s"] > 0
+    assert report["timing"]["wall_s"] > 0
+    # The table sets our figures beside the thesis's: the one-step row carries the test MSE and 4.5e-4.
+    row = next(line for line in done.stdout.splitlines() if "one-step MSE" in line)
+    assert f"{report['test']['mse_one_step']:.3e}" in row and "4.500e-04" in row
     assert (out / "identifier.npz").is_file()
     assert {p.name for p in (out / "plots").iterdir()} == {
         "learning_curves.png", "identifier_train.png", "identifier_test.png"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -113,6 +114,27 @@ def test_program_matches_the_golden_file():
     assert pbasic_program(short_table(), "short") == GOLDEN.read_text()
 
 
+# The PBASIC 2.5 reserved words (BASIC Stamp Syntax and Reference Manual 2.2, Appendix B): commands,
+# declarations, operators, formatters and the predefined variables and pin names.
+PBASIC_RESERVED = set(
+    """
+    AUXIO BRANCH BUTTON COUNT DEBUG DEBUGIN DO LOOP WHILE UNTIL DTMFOUT EEPROM END EXIT FOR TO STEP NEXT
+    FREQOUT GET GOSUB GOTO HIGH I2CIN I2COUT IF THEN ELSE ELSEIF ENDIF INPUT IOTERM LCDCMD LCDIN LCDOUT
+    LOOKDOWN LOOKUP LOW MAINIO NAP ON OUTPUT OWIN OWOUT PAUSE POLLIN POLLMODE POLLOUT POLLRUN POLLWAIT POT
+    PULSIN PULSOUT PUT PWM RANDOM RCTIME READ RETURN REVERSE RUN SELECT CASE ENDSELECT SERIN SEROUT
+    SHIFTIN SHIFTOUT SLEEP STOP STORE TOGGLE WRITE XIN XOUT DATA CON VAR PIN
+    AND OR XOR NOT ABS ATN COS DCD HYP NCD SIN SQR MAX MIN DIG REV BIT NIB BYTE WORD
+    LOWBYTE HIGHBYTE LOWBIT HIGHBIT LOWNIB HIGHNIB BYTE0 BYTE1 NIB0 NIB1 NIB2 NIB3
+    ASC BIN DEC HEX IHEX ISHEX ISBIN REP SBIN SDEC SHEX SKIP STR WAIT WAITSTR NUM SNUM SPSTR
+    CR LF CLS HOME BELL BKSP TAB CLREOL CLRDN CRSRXY CRSRLF CRSRRT CRSRUP CRSRDN CRSRX CRSRY
+    INS OUTS DIRS INL INH INA INB INC IND OUTL OUTH OUTA OUTB OUTC OUTD DIRL DIRH DIRA DIRB DIRC DIRD
+    """.split()
+    + [f"{p}{i}" for p in ("IN", "OUT", "DIR", "BIT") for i in range(16)]
+    + [f"B{i}" for i in range(26)]
+    + [f"W{i}" for i in range(13)]
+)
+
+
 def test_program_is_well_formed_pbasic():
     program = pbasic_program(short_table(), "short")
     lines = program.splitlines()
@@ -122,9 +144,21 @@ def test_program_is_well_formed_pbasic():
     assert program.count("FOR ") == program.count("NEXT") == 2
     assert all(len(line) < 200 for line in lines)
     assert program.isascii()
-    reserved = {"COUNT", "PULSE", "DATA", "READ", "OUT", "IN"}
-    names = [line.split()[0].upper() for line in lines if " VAR " in line]
-    assert not reserved.intersection(names)
+    code = [line.split("'")[0].strip() for line in lines]
+    declared = {}
+    for line in code:
+        words = line.split()
+        if len(words) >= 2 and words[1].upper() in ("VAR", "CON", "DATA"):
+            assert words[0].upper() not in declared, f"{words[0]} declared twice"
+            declared[words[0].upper()] = words[1].upper()
+    assert set(declared.values()) == {"VAR", "CON", "DATA"}
+    clash = {name for name in declared if name in PBASIC_RESERVED}
+    assert not clash, f"declared names that are PBASIC 2.5 reserved words: {clash}"
+    for line in code:
+        words = line.split()
+        body = line if not (len(words) >= 2 and words[1].upper() in ("VAR", "CON", "DATA")) else ""
+        for name in re.findall(r"[A-Za-z_][A-Za-z0-9_]*", body):
+            assert name.upper() in PBASIC_RESERVED or name.upper() in declared, f"{name!r} is used but not declared"
 
 
 def test_export_run_writes_program_table_and_plot(tmp_path):

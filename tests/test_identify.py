@@ -103,6 +103,41 @@ def test_series_epoch_applies_appendix_d_rule():
     np.testing.assert_allclose(new_params.VC, p.VC, rtol=1e-12)  # h° = 0 at the first pattern
 
 
+def test_series_epoch_updates_the_context_weights_by_hand():
+    # Two patterns: the second sees a non-zero context h°(2) = α h°(1) + β h(1) = β h(1),
+    # and Appendix D moves VC by η δ_h h°ᵀ.
+    model = random_model(posture.THESIS, 5)
+    qp, q, tp = HISTORY
+    taus = np.array([[0.02, 0.01], [-0.01, 0.03]])
+    qs = np.array([q, [0.18, 0.24, 0.37]])
+    q_nexts = np.array([[0.18, 0.24, 0.37], [0.21, 0.27, 0.41]])
+    data = tuple(jnp.asarray(a) for a in (np.array([qp, q]), qs, np.array([tp, taus[0]]), taus, q_nexts))
+    rate = 0.1
+    new_params, _, _ = series_epoch(posture.THESIS, 0.5, model, jax.tree.map(jnp.zeros_like, model.params), data,
+                                    rate, 0.0)  # fmt: skip
+    p = jax.tree.map(np.array, model.params)
+    alpha, beta = np.asarray(model.alpha), np.asarray(model.beta)
+    in_mean, in_std = np.asarray(model.in_mean), np.asarray(model.in_std)
+    out_mean, out_std = np.asarray(model.out_mean), np.asarray(model.out_std)
+    context, hidden = np.zeros(4), np.zeros(4)
+    for k in range(2):
+        context = alpha * context + beta * hidden
+        g = (np.concatenate([taus[k], qs[k]]) - in_mean) / in_std
+        hidden = np.tanh(0.5 * (p.VH @ g + p.VC @ context - p.Vb))
+        delta_k = (q_nexts[k] - out_mean) / out_std - (p.W @ hidden - p.Wb)
+        delta_h = 0.5 * (1 - hidden**2) * (p.W.T @ delta_k)
+        if k == 1:
+            assert np.linalg.norm(context) > 0.05  # the rule is exercised with a real context
+        p = p._replace(
+            W=p.W + rate * np.outer(delta_k, hidden), Wb=p.Wb - rate * delta_k,
+            VH=p.VH + rate * np.outer(delta_h, g), VC=p.VC + rate * np.outer(delta_h, context),
+            Vb=p.Vb - rate * delta_h,
+        )  # fmt: skip
+    for name in ("W", "Wb", "VH", "VC", "Vb"):
+        np.testing.assert_allclose(getattr(new_params, name), getattr(p, name), rtol=1e-10, atol=1e-14)
+    assert not np.allclose(new_params.VC, model.params.VC)
+
+
 poses = st.tuples(st.floats(-2, 2), st.floats(-2, 2), st.floats(-6, 6))
 
 
@@ -304,8 +339,12 @@ def test_initial_model_normalises_with_the_training_data():
 
 
 def test_size_selection_follows_appendix_g():
-    fast = IdentifierSettings(**{**FAST, "series_epochs": 15, "parallel": "none"})
-    picked = select_size(PLANT, fast, 0, largest=7, tolerance=1e9)
-    assert picked.picked == 7 and len(picked.tried) == 1  # generalises at once: keep the size
-    strict = select_size(PLANT, fast, 0, largest=7, tolerance=0.0)
-    assert strict.picked == 6 and [t["hidden"] for t in strict.tried] == [7, 6]  # stops at J = 6 inputs
+    # 20 training patterns: the network learns them and fails on a fresh test set (over-learning),
+    # so a node is removed; 400 patterns generalise at once, so the size is kept.
+    small = IdentifierSettings(train_samples=20, test_samples=200, series_epochs=150, parallel="none", restarts=1)
+    over = select_size(PLANT, small, 0, largest=7)
+    assert [t["hidden"] for t in over.tried] == [7, 6] and over.picked == 6  # stops at J = 6 inputs
+    assert all(t["ratio"] > 2.0 for t in over.tried)  # detected by the default tolerance
+    ample = IdentifierSettings(train_samples=400, test_samples=200, series_epochs=60, parallel="none", restarts=1)
+    kept = select_size(PLANT, ample, 0, largest=7)
+    assert kept.picked == 7 and len(kept.tried) == 1 and kept.tried[0]["ratio"] <= 2.0

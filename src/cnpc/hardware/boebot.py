@@ -226,7 +226,7 @@ def pbasic_program(table: ServoTable, name: str = "run") -> str:
 
 @dataclass(frozen=True)
 class Export:
-    """What `export_run` wrote: the program, the table's CSV and its plot."""
+    """What `write_export` wrote: the program, the table's CSV and its plot."""
 
     program: Path
     table_csv: Path
