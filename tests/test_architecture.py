@@ -22,7 +22,7 @@ LAYERS = [
     {"geometry", "robot", "trajectory", "nn"},
     {"control", "identify"},
     {"record", "simulate", "metrics"},
-    {"folders", "plots", "output", "hardware"},
+    {"folders", "plots", "output", "hardware", "tables"},
     {"scenario"},
     {"pipeline"},
     {"cli", "__init__", "__main__"},

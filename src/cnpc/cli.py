@@ -14,11 +14,10 @@ import sys
 import warnings
 from pathlib import Path
 from types import FrameType
-from typing import Any
+from typing import TYPE_CHECKING
 
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-from rich.table import Table
+if TYPE_CHECKING:
+    from rich.console import Console
 
 from cnpc.errors import CnpcError
 
@@ -31,8 +30,34 @@ class Terminated(BaseException):
     """SIGTERM, raised in the main thread so that every temporary folder is cleaned up on the way out."""
 
 
-def _on_sigterm(signum: int, frame: FrameType | None) -> None:
-    raise Terminated
+class Interrupts:
+    """SIGINT and SIGTERM as exceptions, remembered so that none is lost.
+
+    The handlers raise `KeyboardInterrupt` (SIGINT, even where the parent
+    process left SIGINT ignored, as a shell does for background jobs) and
+    `Terminated` (SIGTERM).  Python drops an exception raised while it runs a
+    finaliser, so the signal is also remembered, and `check` (called after
+    every sample or epoch and before anything is written) raises it again.
+    """
+
+    def __init__(self) -> None:
+        self.received: int | None = None
+
+    def install(self) -> None:
+        """Take over SIGINT and SIGTERM for the rest of the command."""
+        signal.signal(signal.SIGINT, self._handle)
+        signal.signal(signal.SIGTERM, self._handle)
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        self.received = signum
+        self.check()
+
+    def check(self) -> None:
+        """Raise the exception of a signal received so far, if any."""
+        if self.received == signal.SIGINT:
+            raise KeyboardInterrupt
+        if self.received == signal.SIGTERM:
+            raise Terminated
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -72,120 +97,43 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _fmt(value: Any) -> str:
-    if value is None:
-        return "–"
-    if isinstance(value, float):
-        return f"{value:.3e}" if value != 0 and (abs(value) < 1e-2 or abs(value) >= 1e4) else f"{value:.4g}"
-    return str(value)
-
-
-def metrics_table(metrics: dict[str, Any], title: str = "metrics") -> Table:
-    """The metrics of a run as a rich table: errors by component, then peaks and totals."""
-    table = Table(title=title, title_justify="left")
-    table.add_column("metric")
-    for column in ("x", "y", "θ", "position"):
-        table.add_column(column, justify="right")
-    for key in ("mse", "mse_all", "mse_steady", "max_abs_error"):
-        row = metrics[key]
-        table.add_row(key, _fmt(row["x"]), _fmt(row["y"]), _fmt(row["theta"]), _fmt(row.get("position")))
-    table.add_section()
-    peak = metrics["peak"]
-    units = {"torque_right": "N m", "torque_left": "N m", "linear_speed": "m/s", "angular_speed": "rad/s"}
-    for name, unit in units.items():
-        table.add_row(f"peak {name} ({unit})", _fmt(peak[name]), "", "", "")
-    for name in ("path_length", "control_energy", "torque_smoothness", "saturated_fraction"):
-        table.add_row(name, _fmt(metrics[name]), "", "", "")
-    obstacles = metrics["obstacles"]
-    table.add_row(
-        "collisions / min clearance (m)", _fmt(obstacles["collisions"]), _fmt(obstacles["min_clearance"]), "", ""
-    )
-    compute = metrics["compute"]
-    table.add_row(
-        "controller step ms (median, p95)", _fmt(compute["step_ms_median"]), _fmt(compute["step_ms_p95"]), "", ""
-    )
-    return table
-
-
-def corners_table(metrics: dict[str, Any]) -> Table | None:
-    """The largest errors in the 2 s after each corner of the reference, or None without corners."""
-    if not metrics.get("corners"):
-        return None
-    table = Table(title="corners (largest error in the 2 s after each)", title_justify="left")
-    for column in ("t (s)", "position (m)", "θ (rad)"):
-        table.add_column(column, justify="right")
-    for corner in metrics["corners"]:
-        table.add_row(f"{corner['t']:g}", _fmt(corner["position_error_max"]), _fmt(corner["theta_error_max"]))
-    return table
-
-
-def _print_metrics(console: Console, metrics: dict[str, Any], title: str) -> None:
-    console.print(metrics_table(metrics, title))
-    corners = corners_table(metrics)
-    if corners is not None:
-        console.print(corners)
-
-
-def _progress(console: Console) -> Progress:
-    """The progress bar of the long commands (transient: it leaves the table behind)."""
-    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
-    return Progress(*columns, console=console, transient=True)
-
-
-def _run(args: argparse.Namespace, console: Console) -> None:
+def _run(args: argparse.Namespace, console: Console, interrupts: Interrupts) -> None:
     from cnpc.folders import check_target
     from cnpc.pipeline import run
     from cnpc.scenario import load_scenario
+    from cnpc.tables import print_metrics, progress_bar
 
     scenario = load_scenario(args.scenario, args.overrides)
     out = Path(args.out) if args.out else Path("results") / scenario.name
     check_target(out)  # before the run, not after it
     samples = scenario.reference().samples
-    with _progress(console) as progress:
+    with progress_bar(console) as progress:
         task = progress.add_task(f"{scenario.name}: simulating", total=samples)
-        result = run(scenario, progress=lambda done: progress.update(task, completed=done))
+
+        def report(done: int) -> None:
+            progress.update(task, completed=done)
+            interrupts.check()
+
+        result = run(scenario, progress=report)
         progress.update(task, description=f"{scenario.name}: writing results")
+        interrupts.check()
         result.save(out)
-    _print_metrics(console, result.metrics, f"{scenario.name} ({scenario.controller.kind})")
+    print_metrics(console, result.metrics, f"{scenario.name} ({scenario.controller.kind})")
     console.print(f"results in {out}/")
 
 
-def identify_table(summary: dict[str, Any]) -> Table:
-    """Training and validation figures of ``identify.json`` beside the thesis's."""
-    table = Table(title="posture identifier (MSE 4.10, m² + rad²)", title_justify="left")
-    for column in ("figure", "training set", "test set", "thesis (training set)"):
-        table.add_column(column, justify="right" if column != "figure" else "left")
-    thesis = summary["thesis"]
-    sp, par = summary["series_parallel"], summary["parallel"]
-    train, test = summary["train"], summary["test"]
-    table.add_row("series-parallel epochs", str(sp["epochs"]), "", str(thesis["series_parallel_epochs"]))
-    table.add_row("parallel epochs", str(par["epochs"]), "", str(thesis["parallel_epochs"]))
-    table.add_row(
-        "one-step MSE", _fmt(train["mse_one_step"]), _fmt(test["mse_one_step"]), _fmt(thesis["series_parallel"])
-    )
-    window = test["window"]
-    table.add_row(f"{window}-step parallel MSE", _fmt(train["mse_parallel"]), _fmt(test["mse_parallel"]), "")
-    table.add_row(
-        "whole free-run MSE", _fmt(train["mse_free_run"]), _fmt(test["mse_free_run"]), _fmt(thesis["parallel"])
-    )
-    key = next(k for k in test if k.endswith("_step_error_m"))
-    for stat in ("median", "p95"):
-        table.add_row(f"{window}-step position error {stat} (m)", _fmt(train[key][stat]), _fmt(test[key][stat]), "")
-    table.add_row("wall time (s)", _fmt(summary["timing"]["wall_s"]), "", "")
-    return table
-
-
-def _identify(args: argparse.Namespace, console: Console) -> None:
+def _identify(args: argparse.Namespace, console: Console, interrupts: Interrupts) -> None:
     from cnpc.folders import check_target
     from cnpc.output import save_identification
     from cnpc.pipeline import identify
     from cnpc.scenario import load_scenario
+    from cnpc.tables import identify_table, progress_bar
 
     scenario = load_scenario(args.scenario, args.overrides)
     out = Path(args.out) if args.out else Path("results") / f"{scenario.name}-identifier"
     check_target(out)
     settings = scenario.identifier
-    with _progress(console) as progress:
+    with progress_bar(console) as progress:
         tasks = {
             "series-parallel": progress.add_task("series-parallel", total=settings.series_epochs),
             "parallel": progress.add_task("parallel", total=settings.parallel_epochs),
@@ -193,20 +141,23 @@ def _identify(args: argparse.Namespace, console: Console) -> None:
 
         def report(stage: str, epoch: int, epochs: int, mse: float) -> None:
             progress.update(tasks[stage], completed=epoch, description=f"{stage}: MSE {mse:.2e}")
+            interrupts.check()
 
         ident, summary, data = identify(scenario, progress=report)
+        interrupts.check()
         save_identification(ident, summary, data, out, scenario.resolved())
     console.print(identify_table(summary.summary()))
     console.print(f"identifier in {out}/identifier.npz")
 
 
-def _show(args: argparse.Namespace, console: Console) -> None:
+def _show(args: argparse.Namespace, console: Console, interrupts: Interrupts) -> None:
     from cnpc.output import load_metrics
+    from cnpc.tables import print_metrics
 
-    _print_metrics(console, load_metrics(args.directory), str(args.directory))
+    print_metrics(console, load_metrics(args.directory), str(args.directory))
 
 
-def _export(args: argparse.Namespace, console: Console) -> None:
+def _export(args: argparse.Namespace, console: Console, interrupts: Interrupts) -> None:
     from cnpc.hardware.boebot import EEPROM_BYTES, max_samples
     from cnpc.pipeline import export_boebot
 
@@ -232,23 +183,26 @@ def main(argv: list[str] | None = None) -> int:
     (SIGINT) or 143 (SIGTERM).  Numerical warnings are never printed: every
     result that matters is checked for finiteness explicitly.
     """
-    signal.signal(signal.SIGTERM, _on_sigterm)
-    errors = Console(stderr=True)
+    interrupts = Interrupts()
+    interrupts.install()
     try:
+        from rich.console import Console
+
         args = _parser().parse_args(argv)
         console = Console()
         commands = {"run": _run, "identify": _identify, "show": _show, "export": _export}
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
-            commands[args.command](args, console)
+            commands[args.command](args, console, interrupts)
+        interrupts.check()
     except CnpcError as exc:
-        errors.print(f"error: {exc}", markup=False, highlight=False, soft_wrap=True)
+        print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
-        errors.print("interrupted", markup=False)
+        print("interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     except Terminated:
-        errors.print("terminated", markup=False)
+        print("terminated", file=sys.stderr)
         return EXIT_TERMINATED
     return 0
 

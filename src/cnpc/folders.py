@@ -138,8 +138,10 @@ def check_path(target: Path, what: str = "--out") -> None:
         ancestor = ancestor.parent
     if not ancestor.is_dir():
         raise OutputError(f"{target}: cannot be created ({ancestor} is not a folder)")
-    if not os.access(ancestor, os.W_OK | os.X_OK):
-        raise OutputError(f"{target}: cannot be created ({ancestor} is not writable)")
+    try:  # access() says yes to root everywhere, and /proc says no to everyone: try it
+        os.rmdir(tempfile.mkdtemp(prefix=f".cnpc-probe-{os.getpid()}-", dir=ancestor))
+    except OSError as exc:
+        raise OutputError(f"{target}: cannot be created in {ancestor} ({exc.strerror or type(exc).__name__})") from None
 
 
 def check_target(target: Path) -> None:

@@ -33,7 +33,7 @@ from cnpc.errors import ScenarioError
 from cnpc.geometry import Obstacle, ObstacleSettings
 from cnpc.identify import IdentifierSettings
 from cnpc.robot import Disturbance, RobotParams
-from cnpc.settings import Pose, Settings, first_problem
+from cnpc.settings import Pose, Settings, first_problem, shape_problem
 from cnpc.trajectory import (
     MAX_SAMPLES,
     TRAJECTORY_KINDS,
@@ -177,32 +177,8 @@ def _drop_none(value: Any) -> Any:
 MAX_OVERRIDE_CHARS = 100_000
 
 
-def _shape_problem(data: Any) -> str | None:
-    """Why ``data`` is too deep or too large to be a scenario, or None; walked without recursion."""
-    stack: list[tuple[Any, int, str]] = [(data, 0, "")]
-    items = 0
-    while stack:
-        value, depth, path = stack.pop()
-        if isinstance(value, dict):
-            children = [(v, f"{path}.{k}" if path else str(k)) for k, v in value.items()]
-            bad = next((k for k in value if not isinstance(k, str)), None)
-            if bad is not None:
-                return f"{path or 'scenario'}: keys must be strings (got {bad!r:.40})"
-        elif isinstance(value, (list, tuple)):
-            children = [(v, f"{path}[{i}]") for i, v in enumerate(value)]
-        else:
-            continue
-        if depth >= MAX_DEPTH:
-            return f"{path or 'scenario'}: tables and arrays nest deeper than {MAX_DEPTH} levels"
-        items += len(children)
-        if items > MAX_ITEMS:
-            return f"{path or 'scenario'}: more than {MAX_ITEMS} values in one scenario"
-        stack.extend((child, depth + 1, where) for child, where in children)
-    return None
-
-
 def _refuse_shape(data: Any, where: str) -> None:
-    problem = _shape_problem(data)
+    problem = shape_problem(data, MAX_DEPTH, MAX_ITEMS)
     if problem is not None:
         raise ScenarioError(where + problem)
 

@@ -81,6 +81,10 @@ def describe(error: dict[str, Any], tags: frozenset[str] = frozenset()) -> str:
         return f"{path}: needs at least {ctx.get('min_length')} items (got {ctx.get('actual_length')})"
     if kind == "too_long":
         return f"{path}: takes at most {ctx.get('max_length')} items (got {ctx.get('actual_length')})"
+    if kind in ("model_type", "model_attributes_type", "dict_type"):
+        return f"{path or 'scenario'}: must be a table (got {echo(value)})"
+    if kind in ("tuple_type", "list_type"):
+        return f"{path or 'value'}: must be an array (got {echo(value)})"
     if kind == "value_error":
         return f"{path or 'scenario'}: {error['msg'].removeprefix('Value error, ')}"
     return f"{path or 'value'}: {error['msg'].lower()} (got {echo(value)})"
@@ -93,3 +97,31 @@ def first_problem(exc: ValidationError, tags: frozenset[str] = frozenset()) -> s
     if len(errors) > 1:
         line += f" (and {len(errors) - 1} more problem{'s' if len(errors) > 2 else ''})"
     return line
+
+
+def shape_problem(data: Any, max_depth: int, max_items: int) -> str | None:
+    """Why ``data`` nests deeper than ``max_depth`` or holds more than ``max_items`` values, or None.
+
+    Walked without recursion, so that it can guard everything that recurses
+    (validation, copying, TOML writing) against input built to exhaust the stack.
+    """
+    stack: list[tuple[Any, int, str]] = [(data, 0, "")]
+    items = 0
+    while stack:
+        value, depth, path = stack.pop()
+        if isinstance(value, dict):
+            children = [(v, f"{path}.{k}" if path else str(k)) for k, v in value.items()]
+            bad = next((k for k in value if not isinstance(k, str)), None)
+            if bad is not None:
+                return f"{path or 'scenario'}: keys must be strings (got {bad!r:.40})"
+        elif isinstance(value, (list, tuple)):
+            children = [(v, f"{path}[{i}]") for i, v in enumerate(value)]
+        else:
+            continue
+        if depth >= max_depth:
+            return f"{path or 'scenario'}: tables and arrays nest deeper than {max_depth} levels"
+        items += len(children)
+        if items > max_items:
+            return f"{path or 'scenario'}: more than {max_items} values"
+        stack.extend((child, depth + 1, where) for child, where in children)
+    return None

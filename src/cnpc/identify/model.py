@@ -26,7 +26,7 @@ from cnpc.identify.settings import IdentifierSettings
 from cnpc.nn import posture
 from cnpc.nn.elman import ElmanParams, ElmanState, init_params, zero_state
 from cnpc.robot import RobotParams
-from cnpc.settings import Settings, first_problem
+from cnpc.settings import Settings, first_problem, shape_problem
 
 FILE_VERSION = 1
 
@@ -139,6 +139,9 @@ class Identifier:
             raise IdentifierError(f"{p}: not a cnpc identifier file (its header nests too deeply)") from None
         except Exception as exc:  # OSError, ValueError, KeyError, zipfile.BadZipFile, TypeError on odd dtypes
             raise IdentifierError(f"{p}: not a cnpc identifier file ({type(exc).__name__})") from None
+        problem = shape_problem(raw, 16, 100_000)
+        if problem is not None:
+            raise IdentifierError(f"{p}: bad identifier header: {problem}")
         if isinstance(raw, dict) and raw.get("version") != FILE_VERSION:
             raise IdentifierError(f"{p}: unsupported identifier file (version {str(raw.get('version'))[:40]})")
         try:

@@ -1,0 +1,97 @@
+"""The terminal's face of a run and of a training: rich tables of the metrics, and the progress bar.
+
+`cnpc.cli` prints these; the Python API returns the records they are drawn from.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+
+def _fmt(value: Any) -> str:
+    if value is None:
+        return "–"
+    if isinstance(value, float):
+        return f"{value:.3e}" if value != 0 and (abs(value) < 1e-2 or abs(value) >= 1e4) else f"{value:.4g}"
+    return str(value)
+
+
+def metrics_table(metrics: dict[str, Any], title: str = "metrics") -> Table:
+    """The metrics of a run as a rich table: errors by component, then peaks and totals."""
+    table = Table(title=title, title_justify="left")
+    table.add_column("metric")
+    for column in ("x", "y", "θ", "position"):
+        table.add_column(column, justify="right")
+    for key in ("mse", "mse_all", "mse_steady", "max_abs_error"):
+        row = metrics[key]
+        table.add_row(key, _fmt(row["x"]), _fmt(row["y"]), _fmt(row["theta"]), _fmt(row.get("position")))
+    table.add_section()
+    peak = metrics["peak"]
+    units = {"torque_right": "N m", "torque_left": "N m", "linear_speed": "m/s", "angular_speed": "rad/s"}
+    for name, unit in units.items():
+        table.add_row(f"peak {name} ({unit})", _fmt(peak[name]), "", "", "")
+    for name in ("path_length", "control_energy", "torque_smoothness", "saturated_fraction"):
+        table.add_row(name, _fmt(metrics[name]), "", "", "")
+    obstacles = metrics["obstacles"]
+    table.add_row(
+        "collisions / min clearance (m)", _fmt(obstacles["collisions"]), _fmt(obstacles["min_clearance"]), "", ""
+    )
+    compute = metrics["compute"]
+    table.add_row(
+        "controller step ms (median, p95)", _fmt(compute["step_ms_median"]), _fmt(compute["step_ms_p95"]), "", ""
+    )
+    return table
+
+
+def corners_table(metrics: dict[str, Any]) -> Table | None:
+    """The largest errors in the 2 s after each corner of the reference, or None without corners."""
+    if not metrics.get("corners"):
+        return None
+    table = Table(title="corners (largest error in the 2 s after each)", title_justify="left")
+    for column in ("t (s)", "position (m)", "θ (rad)"):
+        table.add_column(column, justify="right")
+    for corner in metrics["corners"]:
+        table.add_row(f"{corner['t']:g}", _fmt(corner["position_error_max"]), _fmt(corner["theta_error_max"]))
+    return table
+
+
+def print_metrics(console: Console, metrics: dict[str, Any], title: str) -> None:
+    console.print(metrics_table(metrics, title))
+    corners = corners_table(metrics)
+    if corners is not None:
+        console.print(corners)
+
+
+def progress_bar(console: Console) -> Progress:
+    """The progress bar of the long commands (transient: it leaves the table behind)."""
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    return Progress(*columns, console=console, transient=True)
+
+
+def identify_table(summary: dict[str, Any]) -> Table:
+    """Training and validation figures of ``identify.json`` beside the thesis's."""
+    table = Table(title="posture identifier (MSE 4.10, m² + rad²)", title_justify="left")
+    for column in ("figure", "training set", "test set", "thesis (training set)"):
+        table.add_column(column, justify="right" if column != "figure" else "left")
+    thesis = summary["thesis"]
+    sp, par = summary["series_parallel"], summary["parallel"]
+    train, test = summary["train"], summary["test"]
+    table.add_row("series-parallel epochs", str(sp["epochs"]), "", str(thesis["series_parallel_epochs"]))
+    table.add_row("parallel epochs", str(par["epochs"]), "", str(thesis["parallel_epochs"]))
+    table.add_row(
+        "one-step MSE", _fmt(train["mse_one_step"]), _fmt(test["mse_one_step"]), _fmt(thesis["series_parallel"])
+    )
+    window = test["window"]
+    table.add_row(f"{window}-step parallel MSE", _fmt(train["mse_parallel"]), _fmt(test["mse_parallel"]), "")
+    table.add_row(
+        "whole free-run MSE", _fmt(train["mse_free_run"]), _fmt(test["mse_free_run"]), _fmt(thesis["parallel"])
+    )
+    key = next(k for k in test if k.endswith("_step_error_m"))
+    for stat in ("median", "p95"):
+        table.add_row(f"{window}-step position error {stat} (m)", _fmt(train[key][stat]), _fmt(test[key][stat]), "")
+    table.add_row("wall time (s)", _fmt(summary["timing"]["wall_s"]), "", "")
+    return table
