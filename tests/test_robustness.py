@@ -257,7 +257,10 @@ def test_damaged_identifier_files_load_or_are_refused(identifier_file, damage, k
     elif damage == "array":
         name = sorted(arrays)[where % len(arrays)]
         if name != "header":
-            arrays[name] = np.asarray(value if not isinstance(value, dict) else [1], dtype=object).astype(str)
+            try:
+                arrays[name] = np.asarray(value if not isinstance(value, dict) else [1], dtype=object).astype(str)
+            except ValueError:  # a ragged list
+                arrays[name] = np.array(["x"])
             if where % 3 == 0:
                 arrays[name] = np.full((where % 7,), np.nan)
     buffer = io.BytesIO()

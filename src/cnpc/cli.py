@@ -42,11 +42,17 @@ class Interrupts:
 
     def __init__(self) -> None:
         self.received: int | None = None
+        self._previous: dict[int, object] = {}
 
     def install(self) -> None:
         """Take over SIGINT and SIGTERM for the rest of the command."""
-        signal.signal(signal.SIGINT, self._handle)
-        signal.signal(signal.SIGTERM, self._handle)
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            self._previous[signum] = signal.signal(signum, self._handle)
+
+    def restore(self) -> None:
+        """Give SIGINT and SIGTERM back to the handlers they had before `install`."""
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
         self.received = signum
@@ -204,6 +210,8 @@ def main(argv: list[str] | None = None) -> int:
     except Terminated:
         print("terminated", file=sys.stderr)
         return EXIT_TERMINATED
+    finally:
+        interrupts.restore()
     return 0
 
 

@@ -133,14 +133,20 @@ def plot_servo_table(table: ServoTable, ax: Axes | None = None, title: str = "PU
 
 
 def plot_learning_curves(report: TrainingReport, ax: Axes | None = None) -> Axes:
-    """MSE (4.10) per epoch of the series-parallel and parallel stages (Fig. 4.10)."""
+    """MSE (4.10) per epoch of the series-parallel and parallel stages (Fig. 4.10).
+
+    Epochs whose error was not finite or beyond 1e100 (undone by the parallel
+    stage's backtracking) are left out of the drawing.
+    """
     ax = _axes(ax)
     series = report.series_curve
     epochs = np.arange(1, series.size + 1)
-    ax.semilogy(epochs, series, label="series-parallel (one step)")
+    shown = np.isfinite(series) & (series > 0) & (series < 1e100)
+    ax.semilogy(epochs[shown], series[shown], label="series-parallel (one step)")
     if report.parallel_curve.size:
         par = np.arange(series.size + 1, series.size + report.parallel_curve.size + 1)
-        ax.semilogy(par, report.parallel_curve, label="parallel (free-run windows)")
+        shown = np.isfinite(report.parallel_curve) & (report.parallel_curve > 0) & (report.parallel_curve < 1e100)
+        ax.semilogy(par[shown], report.parallel_curve[shown], label="parallel (free-run windows)")
     ax.set_xlabel("epoch")
     ax.set_ylabel("MSE (4.10), m² + rad²")
     ax.set_title("identifier: learning curves")

@@ -33,7 +33,7 @@ from cnpc.errors import ScenarioError
 from cnpc.geometry import Obstacle, ObstacleSettings
 from cnpc.identify import IdentifierSettings
 from cnpc.robot import Disturbance, RobotParams
-from cnpc.settings import Pose, Settings, first_problem, shape_problem
+from cnpc.settings import Pose, Settings, first_problem, key_path, shape_problem
 from cnpc.trajectory import (
     MAX_SAMPLES,
     TRAJECTORY_KINDS,
@@ -194,7 +194,7 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     path = key.strip().split(".")
     if not sep or not all(path):
         raise ScenarioError(f"--set {text[:60]!r}: expected key.path=value")
-    name = ".".join(path)[:80]
+    name = key_path(path)[:80]
     if len(path) > MAX_DEPTH:
         raise ScenarioError(f"--set {name}: a key path has at most {MAX_DEPTH} parts")
     raw = raw.strip()
@@ -223,7 +223,7 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
         for i, part in enumerate(path[:-1]):
             child = node.setdefault(part, {})
             if not isinstance(child, dict):
-                raise ScenarioError(f"--set {'.'.join(path)}: {'.'.join(path[: i + 1])} is not a table")
+                raise ScenarioError(f"--set {key_path(path)}: {key_path(path[: i + 1])} is not a table")
             node = child
         node[path[-1]] = value
     return result

@@ -9,6 +9,7 @@ validation so that fixed-length fields such as poses can be typed as tuples.
 
 from __future__ import annotations
 
+import re
 from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -52,8 +53,16 @@ class Settings(BaseModel):
 
 def echo(value: Any) -> str:
     """``repr(value)`` cut to `MAX_ECHO` characters, for error messages that quote a bad value."""
-    text = repr(value)
+    text = repr(list(value) if isinstance(value, tuple) else value)
     return text if len(text) <= MAX_ECHO else text[: MAX_ECHO - 3] + "..."
+
+
+_PLAIN_KEY = re.compile(r"^[\w+-]{1,40}$")
+
+
+def key_path(parts: Any) -> str:
+    """``a.b.0`` for a key path, with any part that is not a plain name quoted (and cut) so it fits one line."""
+    return ".".join(str(p) if _PLAIN_KEY.match(str(p)) else repr(str(p))[:40] for p in parts)
 
 
 def describe(error: dict[str, Any], tags: frozenset[str] = frozenset()) -> str:
@@ -62,9 +71,9 @@ def describe(error: dict[str, Any], tags: frozenset[str] = frozenset()) -> str:
     ``tags`` are the discriminated unions' kinds, which pydantic puts in the
     error's path and a user never wrote.
     """
-    loc = [str(p) for p in error["loc"] if not (isinstance(p, str) and p in tags)]
+    loc = [p for p in error["loc"] if not (isinstance(p, str) and p in tags)]
     kind, ctx, value = error["type"], error.get("ctx") or {}, error.get("input")
-    path = ".".join(loc)
+    path = key_path(loc)
     if kind == "extra_forbidden":
         return f"{path}: unknown key"
     if kind == "union_tag_invalid":

@@ -24,6 +24,8 @@ from cnpc.identify.validate import evaluate
 from cnpc.nn.excitation import excite
 from cnpc.robot import Plant
 
+DIVERGED_MSE = 1e6
+"""m² + rad²: an identifier whose MSE exceeds this (errors of a kilometre) has diverged."""
 THESIS_MSE = {"series_parallel": 4.5e-4, "series_parallel_epochs": 2230, "parallel": 6.9e-6, "parallel_epochs": 3766}
 
 
@@ -55,7 +57,9 @@ class TrainingReport:
 
 
 def _last(curve: np.ndarray) -> float | None:
-    return float(curve[-1]) if curve.size else None
+    """The last finite value of a learning curve (a non-finite epoch of the parallel stage was undone)."""
+    finite = curve[np.isfinite(curve)]
+    return float(finite[-1]) if finite.size else None
 
 
 def _finite(value: Any) -> bool:
@@ -98,6 +102,11 @@ def train(
     train_data = Patterns.from_excitation(excite(plant, settings.train_samples, settings.excitation, seed))
     test_data = Patterns.from_excitation(excite(plant, settings.test_samples, settings.excitation, seed + 1))
     model, draw, series_curve = train_series(settings, train_data, ts, seed, progress)
+    if series_curve.size and not series_curve[-1] < DIVERGED_MSE:
+        raise IdentifierError(
+            f"identifier training diverged (series-parallel MSE {series_curve[-1]}) at learning rate "
+            f"{settings.rate:g}: lower it"
+        )
     model, parallel_curve = train_parallel(settings, model, train_data, ts, progress)
     if not all(bool(jnp.all(jnp.isfinite(a))) for a in jax.tree.leaves(model)):
         raise IdentifierError(
@@ -105,7 +114,7 @@ def train(
         )
     report_train = evaluate(form, ts, model, train_data, settings.window)
     report_test = evaluate(form, ts, model, test_data, settings.window)
-    if not (_finite(report_train) and _finite(report_test)):
+    if not (_finite(report_train) and _finite(report_test)) or not report_train["mse_one_step"] < DIVERGED_MSE:
         raise IdentifierError("identifier training diverged (its predictions overflow): lower the learning rates")
     wall = time.perf_counter() - start
     report = TrainingReport(series_curve, parallel_curve, report_train, report_test, wall)
