@@ -7,7 +7,9 @@ Run with::
 Targets (issue 2): one plant sample ≤ 50 µs and one 100-sample lemniscate run
 with ``kanayama`` ≤ 0.2 s, both after warm-up; the one-time jit compilation of
 the plant is measured apart (``test_plant_compile``), and so is ``cnpc run``
-end to end as a user waits for it.
+end to end as a user waits for it.  ``test_controller_step`` times one
+step of Kanayama and of the NMPC peer (N = 5) in the same run, for their
+ratio; ``benchmarks/nmpc_step.py`` gives medians and p95 at N = 5 and 10.
 """
 
 from __future__ import annotations
@@ -48,6 +50,23 @@ def test_lemniscate_run(benchmark):
     cnpc.run(scenario)  # warm-up
     result = benchmark(cnpc.run, scenario)
     assert result.metrics["samples"] == 100
+
+
+@pytest.mark.parametrize("kind", ["kanayama", "nmpc"])
+def test_controller_step(benchmark, kind):
+    """One controller step on the lemniscate at k = 10, from a state reached by a real run (NMPC: N = 5)."""
+    from cnpc.control.registry import build_controller
+    from cnpc.pipeline import build_plant
+    from cnpc.simulate import simulate
+
+    scenario = cnpc.load_scenario({"controller": {"kind": kind}, "simulation": {"samples": 11}})
+    ctrl = build_controller(scenario.controller, scenario.robot, 0.5, scenario.simulation.disturbance)
+    ref = scenario.reference()
+    run = simulate(build_plant(scenario), ctrl, ref, scenario.initial_pose)
+    state = ctrl.reset(ref, run.pose[0])
+    for k in range(10):
+        state, _, _ = ctrl.step(state, run.pose[k], k)
+    benchmark(ctrl.step, state, run.pose[10], 10)
 
 
 def test_cli_run_end_to_end(benchmark, tmp_path):

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from cnpc.control import (
+    KINDS,
     Controller,
     KanayamaController,
     KanayamaSettings,
@@ -20,7 +21,7 @@ from cnpc.simulate import simulate
 from cnpc.trajectory import circle, lemniscate, square
 
 ROBOT = RobotParams()
-CONTROLLERS = [{"kind": "kanayama"}]
+CONTROLLERS = [{"kind": kind} for kind in KINDS]  # every registered kind passes the contract
 
 
 @pytest.fixture(params=CONTROLLERS, ids=lambda c: c["kind"])

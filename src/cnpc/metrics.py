@@ -65,6 +65,16 @@ def obstacle_metrics(
     return {"collisions": collisions, "min_clearance": float(clearance)}
 
 
+def _solver_metrics(info: dict[str, np.ndarray]) -> dict[str, float | int] | None:
+    """Failures and median iterations of a controller that solves a problem each sample (the NMPC peer)."""
+    if "solver_success" not in info:
+        return None
+    return {
+        "failures": int(np.sum(info["solver_success"] < 0.5)),
+        "iterations_median": float(np.median(info["solver_iterations"])),
+    }
+
+
 def _percentile_ms(seconds: np.ndarray, q: float) -> float:
     return float(np.percentile(seconds, q) * 1e3)
 
@@ -79,7 +89,8 @@ def compute_metrics(result: RunResult) -> dict[str, Any]:
     (``collisions, min_clearance``), ``path_length`` and ``reference_length``
     (m), ``control_energy`` (Σ τ_R² + τ_L², N² m²), ``torque_smoothness``
     (Σ ‖τ(k) − τ(k−1)‖², N² m²), ``saturated_fraction`` (samples with a wheel
-    at max_torque), ``corners`` (for references with heading jumps: the
+    at max_torque), ``solver`` (``failures, iterations_median`` for a
+    controller that solves a problem each sample, else None), ``corners`` (for references with heading jumps: the
     largest errors in the 2 s after each corner) and ``compute``
     (``step_ms_median, step_ms_p95, step_ms_max``).
 
@@ -133,6 +144,7 @@ def compute_metrics(result: RunResult) -> dict[str, Any]:
         "torque_smoothness": float(np.sum(np.diff(tau, axis=0) ** 2)),
         "saturated_fraction": float(np.mean(np.any(np.abs(tau) >= limit * (1 - 1e-9), axis=1))),
         "corners": corners,
+        "solver": _solver_metrics(result.info),
         "compute": {
             "step_ms_median": _percentile_ms(result.step_seconds, 50),
             "step_ms_p95": _percentile_ms(result.step_seconds, 95),

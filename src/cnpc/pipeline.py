@@ -65,7 +65,9 @@ def run(
     scenario = _scenario(scenario)
     reference = scenario.reference()
     plant = build_plant(scenario)
-    controller = build_controller(scenario.controller, scenario.robot, scenario.simulation.sample_time)
+    controller = build_controller(
+        scenario.controller, scenario.robot, scenario.simulation.sample_time, scenario.simulation.disturbance
+    )
     return simulate(
         plant,
         controller,

@@ -35,7 +35,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field
@@ -164,9 +164,18 @@ def wheel_torques(body: np.ndarray, robot: RobotParams) -> np.ndarray:
 
 
 def state_derivative(
-    state: jnp.ndarray, torques: jnp.ndarray, t: float, robot: RobotParams, disturbance: Disturbance
+    state: jnp.ndarray,
+    torques: jnp.ndarray,
+    t: float,
+    robot: RobotParams,
+    disturbance: Disturbance,
+    xp: Any = jnp,
 ) -> jnp.ndarray:
     """Time derivative of the plant state (3.8–3.10 with 3.62, 3.63).
+
+    The one statement of the dynamics: the plant integrates it in JAX, and
+    the NMPC peer (`cnpc.control.nmpc`) builds its model from it in CasADi by
+    passing ``xp``, any namespace with ``cos``, ``sin`` and ``stack``.
 
     Parameters
     ----------
@@ -184,12 +193,21 @@ def state_derivative(
     array, shape (5,)
         ``[ẋ, ẏ, θ̇, v̇, ω̇]``.
     """
-    _, _, theta, v, w = state
+    theta, v, w = state[2], state[3], state[4]
     r, half_l = robot.wheel_radius, 0.5 * robot.wheel_base
     tau_i = (torques[0] + torques[1]) / r
     tau_a = half_l / r * (torques[0] - torques[1])
-    d = disturbance.amplitude * jnp.sin(disturbance.frequency * t)
-    return jnp.stack([v * jnp.cos(theta), v * jnp.sin(theta), w, tau_i / robot.mass + d, tau_a / robot.inertia + d])
+    d = disturbance.amplitude * xp.sin(disturbance.frequency * t)
+    return xp.stack([v * xp.cos(theta), v * xp.sin(theta), w, tau_i / robot.mass + d, tau_a / robot.inertia + d])
+
+
+def rk4_substep(derivative: Callable[[Any, Any, Any], Any], state: Any, torques: Any, t: Any, h: float) -> Any:
+    """One classical Runge–Kutta step of length ``h`` with the torques held (JAX, NumPy or CasADi arrays)."""
+    k1 = derivative(state, torques, t)
+    k2 = derivative(state + 0.5 * h * k1, torques, t + 0.5 * h)
+    k3 = derivative(state + 0.5 * h * k2, torques, t + 0.5 * h)
+    k4 = derivative(state + h * k3, torques, t + h)
+    return state + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
 def _saturate_wheels(state: jnp.ndarray, robot: RobotParams) -> jnp.ndarray:
@@ -244,11 +262,7 @@ def make_step(
     h = sample_time / substeps
 
     def rk4(state: jnp.ndarray, torques: jnp.ndarray, t: float) -> jnp.ndarray:
-        k1 = state_derivative(state, torques, t, robot, disturbance)
-        k2 = state_derivative(state + 0.5 * h * k1, torques, t + 0.5 * h, robot, disturbance)
-        k3 = state_derivative(state + 0.5 * h * k2, torques, t + 0.5 * h, robot, disturbance)
-        k4 = state_derivative(state + h * k3, torques, t + h, robot, disturbance)
-        return state + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        return rk4_substep(lambda s, u, ti: state_derivative(s, u, ti, robot, disturbance), state, torques, t, h)
 
     def euler(state: jnp.ndarray, torques: jnp.ndarray, t: float) -> jnp.ndarray:
         rate = state_derivative(state, torques, t, robot, disturbance)

@@ -25,7 +25,8 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from cnpc.geometry import wrap_angle
+from cnpc.geometry import mean_body_speeds, wrap_angle
+from cnpc.robot import RobotParams, body_torques
 from cnpc.trajectory import Reference
 
 
@@ -68,3 +69,19 @@ def robot_frame_error(reference_pose: np.ndarray, pose: np.ndarray) -> np.ndarra
     d = qr - q
     c, s = np.cos(q[..., 2]), np.sin(q[..., 2])
     return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1], wrap_angle(d[..., 2])], axis=-1)
+
+
+def estimate_speeds(
+    last_pose: np.ndarray, pose: np.ndarray, last_torques: np.ndarray, robot: RobotParams, sample_time: float
+) -> np.ndarray:
+    """Body speeds ``[v, ω]`` at this sample from the last two poses and the torques held between them.
+
+    The mean speeds over the last sample (`cnpc.geometry.mean_body_speeds`)
+    plus half of the acceleration the torques gave, ``(Ts/2) [τ_I/M, τ_a/I]``
+    (3.62, 3.63): exact for torques held over a sample when the disturbance
+    is zero.  Only poses are measured; every controller that needs the speeds
+    sees them through this.
+    """
+    mean = np.array(mean_body_speeds(last_pose, pose, sample_time))
+    accel = body_torques(last_torques, robot) / [robot.mass, robot.inertia]
+    return mean + 0.5 * sample_time * accel

@@ -34,9 +34,8 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-from cnpc.control.base import robot_frame_error
-from cnpc.geometry import mean_body_speeds
-from cnpc.robot import RobotParams, body_torques, wheel_torques
+from cnpc.control.base import estimate_speeds, robot_frame_error
+from cnpc.robot import RobotParams, wheel_torques
 from cnpc.settings import Settings
 from cnpc.trajectory import Reference
 
@@ -136,10 +135,7 @@ class KanayamaController:
         """Body speeds ``[v, ω]`` at this sample from the last two poses and the last torques."""
         if not state.started:
             return np.zeros(2)
-        ts = self.sample_time
-        mean = np.array(mean_body_speeds(state.last_pose, pose, ts))
-        accel = body_torques(state.last_torques, self.robot) / [self.robot.mass, self.robot.inertia]
-        return mean + 0.5 * ts * accel
+        return estimate_speeds(state.last_pose, pose, state.last_torques, self.robot, self.sample_time)
 
     def command(self, reference: Reference, pose: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Kanayama's law (5.214): wanted ``[v_c, ω_c]`` at t_k+1 and the robot-frame error at sample k."""

@@ -14,7 +14,8 @@ from pydantic import Field
 
 from cnpc.control.base import Controller
 from cnpc.control.kanayama import KanayamaController, KanayamaSettings
-from cnpc.robot import RobotParams
+from cnpc.control.nmpc import NmpcController, NmpcSettings
+from cnpc.robot import Disturbance, RobotParams
 from cnpc.settings import Settings
 
 
@@ -28,6 +29,7 @@ class Kind:
 
 KINDS: dict[str, Kind] = {
     "kanayama": Kind(KanayamaSettings, KanayamaController),
+    "nmpc": Kind(NmpcSettings, NmpcController),
 }
 
 ControllerSettings = Annotated[Union[tuple(kind.settings for kind in KINDS.values())], Field(discriminator="kind")]
@@ -36,6 +38,15 @@ ControllerSettings = Annotated[Union[tuple(kind.settings for kind in KINDS.value
 DEFAULT_KIND = "kanayama"
 
 
-def build_controller(settings: Any, robot: RobotParams, sample_time: float) -> Controller:
-    """The controller that ``settings`` (one registered kind's settings model) describes."""
-    return KINDS[settings.kind].controller(settings, robot, sample_time)
+def build_controller(
+    settings: Any, robot: RobotParams, sample_time: float, disturbance: Disturbance | None = None
+) -> Controller:
+    """The controller that ``settings`` (one registered kind's settings model) describes.
+
+    ``disturbance`` is the plant's, handed only to a controller class that
+    declares ``needs_disturbance`` (the NMPC peer, for ``model_disturbance``).
+    """
+    cls = KINDS[settings.kind].controller
+    if getattr(cls, "needs_disturbance", False):
+        return cls(settings, robot, sample_time, disturbance)
+    return cls(settings, robot, sample_time)
