@@ -20,7 +20,7 @@ PACKAGE = Path(__file__).parents[1] / "src" / "cnpc"
 LAYERS = [
     {"errors", "settings", "_jax"},
     {"geometry", "robot", "trajectory", "nn"},
-    {"control", "identify"},
+    {"control", "identify", "cognition"},
     {"record", "simulate", "metrics"},
     {"folders", "plots", "output", "hardware", "tables"},
     {"scenario"},

@@ -120,6 +120,52 @@ def polygon_distance(a: np.ndarray, b: np.ndarray) -> float:
     return best
 
 
+def convex_hull(points: np.ndarray) -> np.ndarray:
+    """The convex hull of ``points`` (n, 2), counter-clockwise, without collinear vertices (monotone chain)."""
+    pts = sorted(set(map(tuple, np.asarray(points, dtype=float))))
+    if len(pts) < 3:
+        return np.array(pts)
+
+    def cross(o: tuple, a: tuple, b: tuple) -> float:
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    lower: list[tuple] = []
+    for p in pts:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0:
+            lower.pop()
+        lower.append(p)
+    upper: list[tuple] = []
+    for p in reversed(pts):
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
+            upper.pop()
+        upper.append(p)
+    return np.array(lower[:-1] + upper[:-1])
+
+
+def segments_cross(a: np.ndarray, b: np.ndarray, polygon: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """Which segments a–b (..., 2) pass through the interior of a convex ``polygon`` (n, 2) grown by ``margin``.
+
+    Separating-axis test, vectorised over the segments: a segment is clear
+    when an edge normal of the polygon or the segment's own normal separates
+    them by more than ``margin`` (m), so a segment that grazes a corner in
+    floating point is not called clear when ``margin`` > 0.
+    """
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    normals = _edge_normals(polygon)
+    normals = normals / np.hypot(normals[:, 0], normals[:, 1])[:, None]
+    proj = polygon @ normals.T  # (n, n_axes)
+    pa, pb = a @ normals.T, b @ normals.T  # (..., n_axes)
+    separated = (np.minimum(pa, pb) >= proj.max(axis=0) + margin) | (np.maximum(pa, pb) <= proj.min(axis=0) - margin)
+    d = b - a
+    own = np.stack([d[..., 1], -d[..., 0]], axis=-1)
+    length = np.hypot(own[..., 0], own[..., 1])
+    own = own / np.where(length > 0, length, 1.0)[..., None]
+    on_axis = np.einsum("...k,nk->...n", own, polygon)  # polygon projected on each segment's normal
+    at = np.sum(own * a, axis=-1)
+    own_separated = (length > 0) & ((on_axis.min(axis=-1) >= at + margin) | (on_axis.max(axis=-1) <= at - margin))
+    return ~(separated.any(axis=-1) | own_separated)
+
+
 def _signed_area(poly: np.ndarray) -> float:
     x, y = poly[:, 0], poly[:, 1]
     return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))

@@ -65,6 +65,13 @@ def obstacle_metrics(
     return {"collisions": collisions, "min_clearance": float(clearance)}
 
 
+def _replans(result: RunResult, errors: np.ndarray) -> list[dict[str, Any]]:
+    """Each detour of the cognitive layer (Tables 6.1–6.3) with the MSE over its avoidance window."""
+    if result.plan is None:
+        return []
+    return [{**d.to_dict(), "window_mse": mse(errors[d.start : d.end + 1])} for d in result.plan.detours]
+
+
 def _solver_metrics(info: dict[str, np.ndarray]) -> dict[str, float | int] | None:
     """Failures and median iterations of a controller that solves a problem each sample (the NMPC peer)."""
     if "solver_success" not in info:
@@ -92,7 +99,9 @@ def compute_metrics(result: RunResult) -> dict[str, Any]:
     at max_torque), ``solver`` (``failures, iterations_median`` for a
     controller that solves a problem each sample, else None), ``corners`` (for references with heading jumps: the
     largest errors in the 2 s after each corner) and ``compute``
-    (``step_ms_median, step_ms_p95, step_ms_max``).
+    (``step_ms_median, step_ms_p95, step_ms_max``, ``planning_ms`` per
+    detour), and ``replans`` (each detour of the cognitive layer, with its
+    avoidance window's MSE, as Tables 6.1–6.3).
 
     ``compute`` holds the only wall-clock figures: everything else is a
     function of the scenario alone, identical from run to run and machine to
@@ -144,10 +153,12 @@ def compute_metrics(result: RunResult) -> dict[str, Any]:
         "torque_smoothness": float(np.sum(np.diff(tau, axis=0) ** 2)),
         "saturated_fraction": float(np.mean(np.any(np.abs(tau) >= limit * (1 - 1e-9), axis=1))),
         "corners": corners,
+        "replans": _replans(result, e),
         "solver": _solver_metrics(result.info),
         "compute": {
             "step_ms_median": _percentile_ms(result.step_seconds, 50),
             "step_ms_p95": _percentile_ms(result.step_seconds, 95),
             "step_ms_max": float(np.max(result.step_seconds) * 1e3),
+            "planning_ms": [d.planning_ms for d in result.plan.detours] if result.plan else [],
         },
     }

@@ -10,10 +10,14 @@ files, and the plant knows nothing of anyone.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from cnpc.cognition.planner import PlanResult, plan
 from cnpc.control.registry import build_controller
 from cnpc.errors import CnpcError
 from cnpc.hardware.boebot import Export, ExportError, write_export
@@ -34,6 +38,22 @@ def build_plant(scenario: Scenario) -> Plant:
 
 def _scenario(scenario: Scenario | str | Path | dict[str, Any] | None) -> Scenario:
     return scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+
+
+def plan_scenario(scenario: Scenario | str | Path | dict[str, Any] | None = None) -> PlanResult:
+    """The cognitive layer on ``scenario`` (chapter 6): its reference re-planned round its obstacles.
+
+    The swarm's seed is ``planner.seed``, else ``simulation.seed``.
+
+    Raises
+    ------
+    cnpc.cognition.PlanningError
+        An obstacle covers the start or goal, or leaves no passage.
+    """
+    scenario = _scenario(scenario)
+    settings = scenario.planner
+    seed = settings.seed if settings.seed is not None else scenario.simulation.seed
+    return plan(scenario.reference(), scenario.obstacle_shapes(), scenario.robot, settings, np.random.default_rng(seed))
 
 
 def run(
@@ -63,20 +83,21 @@ def run(
     20
     """
     scenario = _scenario(scenario)
-    reference = scenario.reference()
+    planned = plan_scenario(scenario)  # before the loop, which only sees the (re-planned) reference
     plant = build_plant(scenario)
     controller = build_controller(
         scenario.controller, scenario.robot, scenario.simulation.sample_time, scenario.simulation.disturbance
     )
-    return simulate(
+    result = simulate(
         plant,
         controller,
-        reference,
+        planned.reference,
         scenario.initial_pose,
         obstacles=scenario.obstacle_shapes(),
         scenario=scenario.resolved(),
         progress=progress,
     )
+    return dataclasses.replace(result, plan=planned) if planned.detours else result
 
 
 def identify(

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from cnpc.cognition.planner import PlanResult
 from cnpc.geometry import Obstacle
 from cnpc.robot import RobotParams, wheel_speeds
 from cnpc.trajectory import Reference
@@ -49,6 +50,9 @@ class RunResult:
     scenario : dict, optional
         The resolved scenario as plain data (what ``scenario.toml`` holds), when
         the run came from one; `cnpc.output.save_run` writes it beside the run.
+    plan : PlanResult, optional
+        What the cognitive layer did before the run (the original reference,
+        the grown obstacles, the detours); ``reference`` is its re-planned one.
     """
 
     reference: Reference
@@ -61,6 +65,7 @@ class RunResult:
     controller: str
     obstacles: tuple[Obstacle, ...] = ()
     scenario: dict[str, Any] | None = field(default=None, compare=False)
+    plan: PlanResult | None = field(default=None, compare=False)
 
     @property
     def t(self) -> np.ndarray:

@@ -5,7 +5,8 @@ schema (`Scenario`), validates it, and applies ``--set`` overrides: the robot's
 `cnpc.robot.RobotParams` and `Disturbance`, the references' settings of
 `cnpc.trajectory`, the controllers' of `cnpc.control.registry`, the
 identifier's `cnpc.identify.IdentifierSettings` and the obstacles'
-`cnpc.geometry.ObstacleSettings`.  Its own table is ``[simulation]``, how
+`cnpc.geometry.ObstacleSettings` and the planner's
+`cnpc.cognition.PlannerSettings`.  Its own table is ``[simulation]``, how
 the closed loop is run.  Nothing below this module imports it.
 
 Every key has a default, so an empty file is the thesis's lemniscate case
@@ -28,6 +29,7 @@ from typing import Any, Literal
 import tomli_w
 from pydantic import Field, ValidationError, field_validator, model_validator
 
+from cnpc.cognition.planner import PlannerSettings
 from cnpc.control.registry import DEFAULT_KIND, KINDS, ControllerSettings
 from cnpc.errors import ScenarioError
 from cnpc.geometry import Obstacle, ObstacleSettings
@@ -85,7 +87,7 @@ class Simulation(Settings):
 
 
 class Scenario(Settings):
-    """One run: robot, simulation, trajectory, controller, identifier and obstacles."""
+    """One run: robot, simulation, trajectory, controller, identifier, obstacles and planner."""
 
     name: str = Field("lemniscate", description="label of the run, and of its results folder")
     robot: RobotParams = Field(default_factory=RobotParams)
@@ -94,6 +96,7 @@ class Scenario(Settings):
     controller: ControllerSettings = Field(default_factory=KINDS[DEFAULT_KIND].settings)
     identifier: IdentifierSettings = Field(default_factory=IdentifierSettings)
     obstacles: tuple[ObstacleSettings, ...] = Field((), max_length=MAX_OBSTACLES)
+    planner: PlannerSettings = Field(default_factory=PlannerSettings)
 
     @model_validator(mode="before")
     @classmethod

@@ -1,0 +1,145 @@
+"""The cognitive layer: the obstacle network, growth, detection, the spline, the swarm and the shortest path."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+import cnpc
+from cnpc.cognition import ObstacleModel, PlannerSettings, PlanningError, grow, path_length, plan, shortest_path
+from cnpc.cognition.pso import ChordFrame, fitness
+from cnpc.cognition.spline import coefficients, evaluate
+from cnpc.geometry import Obstacle, segments_cross
+from cnpc.robot import RobotParams
+
+ROBOT = RobotParams()
+THESIS = {  # case: (obstacle centre, trajectory kind); every obstacle 0.18 x 0.16 m, grown to 0.30 x 0.30 (6.17-6.32)
+    "lemniscate": ((1.2965, 0.998), "lemniscate"),
+    "circle": ((0.0, 1.0), "circle"),
+    "square": ((0.5, 0.0), "square"),
+}
+SHORTEST = {"circle": 0.5738, "square": 0.6092}  # DESIGN.md decision 9, between the thesis's start and end points
+
+
+def _inside_exactly(poly: np.ndarray, p: np.ndarray) -> np.ndarray:
+    edges = np.roll(poly, -1, axis=0) - poly
+    cross = edges[:, 0] * (p[:, None, 1] - poly[:, 1]) - edges[:, 1] * (p[:, None, 0] - poly[:, 0])
+    return cross.min(axis=1)  # > 0 inside a counter-clockwise polygon (times the edge lengths)
+
+
+@given(st.integers(0, 10_000))
+def test_the_obstacle_network_is_point_in_polygon(seed):
+    rng = np.random.default_rng(seed)
+    angles = np.sort(rng.uniform(0, 2 * np.pi, rng.integers(3, 9)))
+    poly = Obstacle(np.column_stack([np.cos(angles), np.sin(angles)]) * rng.uniform(0.1, 2.0) + rng.uniform(-3, 3, 2))
+    points = rng.uniform(-5, 5, (300, 2))
+    margin = _inside_exactly(poly.vertices, points)
+    lengths = np.hypot(*(np.roll(poly.vertices, -1, axis=0) - poly.vertices).T).max()
+    clear = np.abs(margin) > 0.02 * lengths  # away from the edges, where the sigmoid decides
+    model = ObstacleModel.of(poly, steepness=1e-3)
+    np.testing.assert_array_equal(model.inside(points)[clear], (margin > 0)[clear])
+    out = model.output(points)
+    assert np.all((out >= 0) & (out <= 1))
+
+
+def test_growth_gives_the_thesis_boxes():
+    for centre, _ in THESIS.values():
+        grown = grow(Obstacle.box(centre, (0.18, 0.16)), 0.06, 0.07)
+        np.testing.assert_allclose(grown.vertices.min(axis=0), np.array(centre) - 0.15, atol=1e-12)
+        np.testing.assert_allclose(grown.vertices.max(axis=0), np.array(centre) + 0.15, atol=1e-12)
+
+
+def test_the_spline_interpolates_and_never_overshoots():
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        x = np.cumsum(rng.uniform(0.1, 1.0, 6))
+        y = rng.normal(0, 1, 6)
+        np.testing.assert_allclose(evaluate(x, y, x), y, atol=1e-9)
+        for i in range(5):  # between two knots the spline stays within their values
+            t = np.linspace(x[i], x[i + 1], 50)
+            f = evaluate(x, y, t)
+            assert f.min() >= min(y[i], y[i + 1]) - 1e-9 and f.max() <= max(y[i], y[i + 1]) + 1e-9
+    assert coefficients(np.array([0.0, 1.0]), np.array([0.0, 2.0]))[0].tolist() == pytest.approx([0, 2, 0, 0])
+
+
+def test_the_shortest_path_around_a_box_is_over_its_corners():
+    box = Obstacle.box((0.5, 0.0), (0.3, 0.3))
+    path = shortest_path(np.array([0.0, 0.0]), np.array([1.0, 0.0]), (box,))
+    assert path_length(path) == pytest.approx(2 * np.hypot(0.35, 0.15) + 0.3, abs=1e-6)
+    assert not segments_cross(path[:-1], path[1:], box.vertices).any()
+    walls = (Obstacle.box((0.5, 0.0), (0.1, 4.0)),)
+    path = shortest_path(np.array([0.0, 0.0]), np.array([1.0, 0.0]), walls)
+    assert path_length(path) > 4.0
+
+
+def test_fitness_by_hand():
+    box = Obstacle.box((0.5, 0.0), (0.2, 0.2))
+    model = ObstacleModel.of(box)
+    over = np.array([[[0.0, 0.0], [0.4, 0.2], [0.6, 0.2], [1.0, 0.0]]])
+    through = np.array([[[0.0, 0.0], [0.5, 0.05], [1.0, 0.0]]])
+    np.testing.assert_allclose(fitness(over, (box,), [model], 1e-9), [2 * np.hypot(0.4, 0.2) + 0.2])
+    assert fitness(through, (box,), [model], 1e-9)[0] == np.inf  # CA = 0: Fit = MD / CA
+    frame = ChordFrame.of(np.array([1.0, 1.0]), np.array([1.0, 3.0]))  # a vertical chord
+    np.testing.assert_allclose(frame.to_world(np.array([1.0, 0.5])), [0.5, 2.0])
+    np.testing.assert_allclose(frame.to_chord(frame.to_world(np.array([0.3, -0.2]))), [0.3, -0.2])
+
+
+@pytest.mark.parametrize("case", THESIS)
+def test_thesis_cases_plan_with_every_method(case):
+    centre, kind = THESIS[case]
+    ref = cnpc.load_scenario({"trajectory": {"kind": kind}}).reference()
+    obstacle = (Obstacle.box(centre, (0.18, 0.16)),)
+    lengths = {}
+    for method in ("spline", "pso", "shortest"):
+        result = plan(ref, obstacle, ROBOT, PlannerSettings(method=method, margin=0.0), np.random.default_rng(0))
+        (detour,) = result.detours
+        lengths[method] = detour.distance
+        assert detour.speed <= ROBOT.max_speed + 1e-12
+        new = result.reference
+        assert new.samples == ref.samples + detour.planned_samples - detour.samples
+        stretch = new.pose[detour.start : detour.end + 1, :2]
+        assert not segments_cross(stretch[:-1], stretch[1:], result.grown[0].vertices).any()
+    assert lengths["pso"] <= lengths["spline"] + 1e-12
+    assert lengths["pso"] <= 1.05 * lengths["shortest"]
+    if case in SHORTEST:  # our start and end points are the thesis's: the yardstick of decision 9
+        assert lengths["shortest"] == pytest.approx(SHORTEST[case], abs=1e-3)
+
+
+def test_the_swarm_is_seeded():
+    ref = cnpc.load_scenario({"trajectory": {"kind": "square"}}).reference()
+    obstacle = (Obstacle.box((0.5, 0.0), (0.18, 0.16)),)
+    a, b = (plan(ref, obstacle, ROBOT, PlannerSettings(method="pso"), np.random.default_rng(3)) for _ in range(2))
+    np.testing.assert_array_equal(a.reference.pose, b.reference.pose)
+
+
+def test_impossible_cases_are_clear_errors():
+    ref = cnpc.load_scenario({"trajectory": {"kind": "square"}}).reference()
+    with pytest.raises(PlanningError, match="covers the start"):
+        plan(
+            ref, (Obstacle.box((0.0, 0.0), (0.3, 0.3)),), ROBOT, PlannerSettings(method="pso"), np.random.default_rng(0)
+        )
+    with pytest.raises(cnpc.CnpcError, match="covers the start"):
+        cnpc.run({"trajectory": {"kind": "square"}, "obstacles": [{"center": [0, 0], "size": [0.3, 0.3]}],
+                  "planner": {"method": "shortest"}})  # fmt: skip
+
+
+def test_two_obstacles_and_a_diagonal_stretch_get_clear_detours():
+    ref = cnpc.waypoints([[0.0, 0.0], [2.0, 2.0]], speed=0.1)
+    obstacles = (Obstacle.box((0.6, 0.6), (0.1, 0.1)), Obstacle.box((1.4, 1.4), (0.1, 0.1)))
+    result = plan(ref, obstacles, ROBOT, PlannerSettings(method="pso"), np.random.default_rng(0))
+    assert len(result.detours) == 2
+    path = result.reference.pose[:, :2]
+    for grown in result.grown:
+        assert not segments_cross(path[:-1], path[1:], grown.vertices).any()
+
+
+def test_a_run_with_a_planner_reports_its_detours():
+    scenario = {"trajectory": {"kind": "square"}, "obstacles": [{"center": [0.5, 0.0], "size": [0.18, 0.16]}],
+                "planner": {"method": "shortest"}}  # fmt: skip
+    metrics = cnpc.run(scenario).metrics
+    (replan,) = metrics["replans"]
+    assert replan["method"] == "shortest" and replan["samples"] == 6 and replan["retimed"]
+    assert set(replan["window_mse"]) == {"x", "y", "theta"} and len(metrics["compute"]["planning_ms"]) == 1
+    assert cnpc.run({**scenario, "planner": {}}).metrics["replans"] == []  # opt-in: "none" by default
