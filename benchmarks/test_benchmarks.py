@@ -69,6 +69,20 @@ def test_controller_step(benchmark, kind):
     benchmark(ctrl.step, state, run.pose[10], 10)
 
 
+@pytest.mark.parametrize("method", ["pso", "spline", "shortest"])
+def test_replan(benchmark, method):
+    """One re-plan of the thesis's square case (obstacle at (0.5, 0), 0.18 x 0.16 m), after warm-up."""
+    from cnpc.cognition import PlannerSettings, plan
+    from cnpc.geometry import Obstacle
+
+    ref = cnpc.load_scenario({"trajectory": {"kind": "square"}}).reference()
+    obstacles = (Obstacle.box((0.5, 0.0), (0.18, 0.16)),)
+    settings = PlannerSettings(method=method)
+    plan(ref, obstacles, RobotParams(), settings, np.random.default_rng(0))
+    result = benchmark(lambda: plan(ref, obstacles, RobotParams(), settings, np.random.default_rng(0)))
+    assert len(result.detours) == 1
+
+
 def test_cli_run_end_to_end(benchmark, tmp_path):
     def cli():
         subprocess.run(

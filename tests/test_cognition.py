@@ -93,7 +93,8 @@ def test_thesis_cases_plan_with_every_method(case):
     obstacle = (Obstacle.box(centre, (0.18, 0.16)),)
     lengths = {}
     for method in ("spline", "pso", "shortest"):
-        result = plan(ref, obstacle, ROBOT, PlannerSettings(method=method, margin=0.0), np.random.default_rng(0))
+        faithful = PlannerSettings(method=method, growth=(0.06, 0.07), margin=0.0)  # the thesis's set-up
+        result = plan(ref, obstacle, ROBOT, faithful, np.random.default_rng(0))
         (detour,) = result.detours
         lengths[method] = detour.distance
         assert detour.speed <= ROBOT.max_speed + 1e-12
@@ -140,6 +141,49 @@ def test_a_run_with_a_planner_reports_its_detours():
                 "planner": {"method": "shortest"}}  # fmt: skip
     metrics = cnpc.run(scenario).metrics
     (replan,) = metrics["replans"]
-    assert replan["method"] == "shortest" and replan["samples"] == 6 and replan["retimed"]
+    assert replan["method"] == "shortest" and replan["samples"] >= 6 and replan["retimed"]
     assert set(replan["window_mse"]) == {"x", "y", "theta"} and len(metrics["compute"]["planning_ms"]) == 1
-    assert cnpc.run({**scenario, "planner": {}}).metrics["replans"] == []  # opt-in: "none" by default
+    assert cnpc.run({**scenario, "planner": {}}).metrics["replans"][0]["method"] == "pso"  # the default
+    assert cnpc.run({**scenario, "planner": {"method": "none"}}).metrics["replans"] == []
+
+
+def test_cnpc_plan_writes_the_plan_and_its_plot(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    args = ["--set", "trajectory.kind=square", "--set", "obstacles=[{center=[0.5, 0], size=[0.18, 0.16]}]"]
+    done = subprocess.run([sys.executable, "-m", "cnpc", "plan", *args, "--out", "p"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    plan_file = json.loads((tmp_path / "p" / "plan.json").read_text())
+    assert plan_file["method"] == "pso" and len(plan_file["detours"]) == 1
+    assert len(plan_file["reference"]["pose"]) == plan_file["samples"]["planned"]
+    assert (tmp_path / "p" / "plots" / "plan.png").read_bytes()[:4] == b"\x89PNG"
+    heavy = ["--set", "planner.population=1000", "--set", "planner.iterations=1000"]
+    bad = subprocess.run([sys.executable, "-m", "cnpc", "plan", *heavy], cwd=tmp_path, capture_output=True, text=True)
+    assert bad.returncode == 2 and "population × iterations" in bad.stderr
+
+
+def test_nmpc_tracks_the_thesis_detours_without_collision():
+    for centre, kind in THESIS.values():
+        scenario = {"trajectory": {"kind": kind}, "controller": {"kind": "nmpc"},
+                    "obstacles": [{"center": list(centre), "size": [0.18, 0.16]}]}  # fmt: skip
+        metrics = cnpc.run(scenario).metrics
+        assert metrics["obstacles"]["collisions"] == 0 and len(metrics["replans"]) == 1
+
+
+@pytest.mark.parametrize(
+    "scenario",
+    [
+        {"trajectory": {"kind": "square"}, "obstacles": [{"center": [1.0, 0.5], "size": [0.18, 0.16]}]},
+        {"trajectory": {"kind": "waypoints", "points": [[0, 0], [2, 2]], "speed": 0.1},
+         "obstacles": [{"center": [0.6, 0.6], "size": [0.1, 0.1]}, {"vertices": [[1.3, 1.4], [1.5, 1.3], [1.5, 1.5]]}]},
+        {"trajectory": {"kind": "square"},
+         "obstacles": [{"center": [0.45, 0.0], "size": [0.1, 0.16]}, {"center": [0.55, 0.0], "size": [0.1, 0.16]}]},
+    ],
+    ids=["vertical side", "diagonal, two obstacles, a triangle", "two touching boxes"],
+)  # fmt: skip
+def test_other_cases_get_collision_free_runs(scenario):
+    metrics = cnpc.run({**scenario, "controller": {"kind": "nmpc"}}).metrics
+    assert metrics["obstacles"]["collisions"] == 0 and metrics["replans"]

@@ -60,7 +60,7 @@ def _leaves(value: Any, path: tuple = ()) -> list[tuple]:
 EXTRA_KEYS = [
     ("trajectory", "radius"), ("trajectory", "side"), ("trajectory", "angular_rate"),
     ("trajectory", "samples_per_side"), ("simulation", "duration"), ("identifier", "seed"),
-    ("identifier", "learning_rate"),
+    ("identifier", "learning_rate"), ("planner", "method"), ("planner", "growth"), ("planner", "seed"),
 ]  # fmt: skip
 KEYS = sorted(set(_leaves(BASE) + _leaves({"trajectory": WAYPOINTS}) + EXTRA_KEYS))
 

@@ -115,7 +115,10 @@ def test_plots_are_figures(results):
 
 
 def test_obstacles_are_measured():
-    r = cnpc.run({"obstacles": [{"center": [0.75, 0.0], "size": [0.1, 0.1]}], "simulation": {"samples": 40}})
+    on_path = {"obstacles": [{"center": [0.75, 0.0], "size": [0.1, 0.1]}], "simulation": {"samples": 40}}
+    with pytest.raises(cnpc.CnpcError, match="covers the start"):  # the planner refuses it
+        cnpc.run(on_path)
+    r = cnpc.run({**on_path, "planner": {"method": "none"}})
     assert r.metrics["obstacles"]["collisions"] > 0  # the lemniscate crosses its centre
     far = cnpc.run({"obstacles": [{"center": [5.0, 5.0], "size": [0.1, 0.1]}], "simulation": {"samples": 40}})
     assert far.metrics["obstacles"]["collisions"] == 0 and far.metrics["obstacles"]["min_clearance"] > 3.0

@@ -1,7 +1,10 @@
 """The ``cnpc`` command: a thin shell over the public API.
 
 ``cnpc run [SCENARIO.toml] [--set key.path=value ...] [--out DIR]`` runs one
-scenario and writes a results folder; ``cnpc show DIR`` prints its metrics.
+scenario and writes a results folder; ``cnpc show DIR`` prints its metrics;
+``cnpc identify`` trains the posture identifier; ``cnpc plan`` re-plans a
+scenario's path round its obstacles without running it; ``cnpc export
+boebot`` writes a run's wheel commands for the BASIC Stamp.
 Problems a user can fix are printed as one line, ``error: ...``, with exit
 status 2 and no traceback.
 """
@@ -88,6 +91,12 @@ def _parser() -> argparse.ArgumentParser:
         "--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE", help="override a key"
     )
     ident.add_argument("--out", metavar="DIR", help="results folder (default: results/<scenario name>-identifier)")
+    planner = sub.add_parser("plan", help="re-plan a scenario's path round its obstacles (chapter 6), without running")
+    planner.add_argument("scenario", nargs="?", help="scenario TOML file (default: the thesis lemniscate case)")
+    planner.add_argument(
+        "--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE", help="override a key"
+    )
+    planner.add_argument("--out", metavar="DIR", help="results folder (default: results/<scenario name>-plan)")
     show = sub.add_parser("show", help="print the metrics of a results folder")
     show.add_argument("directory", metavar="DIR")
     export = sub.add_parser("export", help="export a run's wheel commands to a real robot")
@@ -156,6 +165,23 @@ def _identify(args: argparse.Namespace, console: Console, interrupts: Interrupts
     console.print(f"identifier in {out}/identifier.npz")
 
 
+def _plan(args: argparse.Namespace, console: Console, interrupts: Interrupts) -> None:
+    from cnpc.folders import check_target
+    from cnpc.output import save_plan
+    from cnpc.pipeline import plan_scenario
+    from cnpc.scenario import load_scenario
+    from cnpc.tables import plan_table
+
+    scenario = load_scenario(args.scenario, args.overrides)
+    out = Path(args.out) if args.out else Path("results") / f"{scenario.name}-plan"
+    check_target(out)
+    planned = plan_scenario(scenario)
+    interrupts.check()
+    save_plan(planned, scenario.obstacle_shapes(), out, scenario.resolved())
+    console.print(plan_table(planned))
+    console.print(f"plan in {out}/plan.json, plot in {out}/plots/plan.png")
+
+
 def _show(args: argparse.Namespace, console: Console, interrupts: Interrupts) -> None:
     from cnpc.output import load_metrics
     from cnpc.tables import print_metrics
@@ -196,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
 
         args = _parser().parse_args(argv)
         console = Console()
-        commands = {"run": _run, "identify": _identify, "show": _show, "export": _export}
+        commands = {"run": _run, "identify": _identify, "plan": _plan, "show": _show, "export": _export}
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             commands[args.command](args, console, interrupts)

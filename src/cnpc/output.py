@@ -26,6 +26,8 @@ from cnpc.folders import MAX_READ_BYTES, identity, write_atomically
 from cnpc.settings import first_problem
 
 if TYPE_CHECKING:
+    from cnpc.cognition.planner import PlanResult
+    from cnpc.geometry import Obstacle
     from cnpc.identify import Identifier, Patterns, TrainingReport
     from cnpc.record import RunResult
 
@@ -35,6 +37,7 @@ SCENARIO = "scenario.toml"
 PLOTS = "plots"
 IDENTIFIER = "identifier.npz"
 IDENTIFY = "identify.json"
+PLAN = "plan.json"
 
 CSV_COLUMNS = (
     "t,x_r,y_r,theta_r,v_r,w_r,x,y,theta,torque_right,torque_left,"
@@ -263,3 +266,36 @@ def save_identification(
 
     name = str(scenario.get("name", "identifier")) if scenario else "identifier"
     return write_atomically(directory, fill, "identify", identity(name, scenario_text))
+
+
+def plan_summary(plan: PlanResult) -> dict[str, Any]:
+    """``plan.json``: the method, the detours (as in ``metrics.json``'s ``replans``) and the re-planned reference."""
+    ref = plan.reference
+    return {
+        "method": plan.method,
+        "samples": {"original": plan.original.samples, "planned": ref.samples},
+        "detours": [d.to_dict() for d in plan.detours],
+        "grown_obstacles": [g.vertices.tolist() for g in plan.grown],
+        "reference": {"t": ref.t.tolist(), "pose": ref.pose.tolist(), "v": ref.v.tolist(), "w": ref.w.tolist()},
+        "timing": {"planning_ms": [d.planning_ms for d in plan.detours]},
+    }
+
+
+def save_plan(
+    plan: PlanResult, obstacles: tuple[Obstacle, ...], directory: str | Path, scenario: dict[str, Any] | None = None
+) -> Path:
+    """Write ``plan.json``, the resolved scenario and ``plots/plan.png`` of a plan (``cnpc plan``)."""
+    from cnpc.plots import plot_plan
+
+    summary = strict_json(plan_summary(plan))
+    scenario_text = tomli_w.dumps(scenario) if scenario is not None else None
+
+    def fill(tmp: Path) -> None:
+        (tmp / PLAN).write_text(summary)
+        if scenario_text is not None:
+            (tmp / SCENARIO).write_text(scenario_text)
+        (tmp / PLOTS).mkdir()
+        plot_plan(plan, obstacles).figure.savefig(tmp / PLOTS / "plan.png", dpi=110)
+
+    name = str(scenario.get("name", "plan")) if scenario else "plan"
+    return write_atomically(directory, fill, "plan", identity(name, scenario_text))

@@ -26,6 +26,8 @@ from cnpc.metrics import world_errors
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
+    from cnpc.cognition.planner import PlanResult
+    from cnpc.geometry import Obstacle
     from cnpc.hardware.boebot import ServoTable
     from cnpc.identify import TrainingReport
     from cnpc.record import RunResult
@@ -38,13 +40,43 @@ def _axes(ax: Axes | None, figsize: tuple[float, float] = (6.0, 4.0)) -> Axes:
     return ax
 
 
+def plot_plan(plan: PlanResult, obstacles: tuple[Obstacle, ...], ax: Axes | None = None) -> Axes:
+    """What the cognitive layer did (Figs. 6.8, 6.13, 6.18): the desired path, the real and grown
+    obstacles, and the re-planned path with its detours' start and end points (x–y plane, m)."""
+    ax = _axes(ax, (6.0, 6.0))
+    for obstacle in obstacles:
+        ax.add_patch(Polygon(obstacle.vertices, closed=True, color="tab:red", alpha=0.4, label=None))
+    for grown in plan.grown:
+        ax.add_patch(Polygon(grown.vertices, closed=True, fill=False, edgecolor="tab:red", linestyle="--"))
+    ax.plot(plan.original.pose[:, 0], plan.original.pose[:, 1], ":", color="tab:gray", label="desired path")
+    ax.plot(
+        plan.reference.pose[:, 0], plan.reference.pose[:, 1], "--", color="black", label=f"re-planned ({plan.method})"
+    )
+    for d in plan.detours:
+        ax.plot(*zip(d.start_point, d.end_point, strict=True), "s", color="tab:orange", markersize=5)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"{plan.original.name}: plan ({len(plan.detours)} detour{'s' if len(plan.detours) != 1 else ''})")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    return ax
+
+
 def plot_path(result: RunResult, ax: Axes | None = None, footprints: int = 12) -> Axes:
-    """The robot's path against the reference, footprints and obstacles (x–y plane, m)."""
+    """The robot's path against the reference, footprints and obstacles (x–y plane, m).
+
+    After re-planning, the desired path, the grown obstacles and the detours
+    are drawn under it (`plot_plan`).
+    """
     ax = _axes(ax, (6.0, 6.0))
     ref = result.reference
-    for obstacle in result.obstacles:
-        ax.add_patch(Polygon(obstacle.vertices, closed=True, color="tab:red", alpha=0.4, label=None))
-    ax.plot(ref.pose[:, 0], ref.pose[:, 1], "--", color="tab:gray", label="reference")
+    if result.plan is not None:
+        plot_plan(result.plan, result.obstacles, ax)
+    else:
+        for obstacle in result.obstacles:
+            ax.add_patch(Polygon(obstacle.vertices, closed=True, color="tab:red", alpha=0.4, label=None))
+        ax.plot(ref.pose[:, 0], ref.pose[:, 1], "--", color="tab:gray", label="reference")
     ax.plot(result.pose[:, 0], result.pose[:, 1], color="tab:blue", label=f"robot ({result.controller})")
     every = max(1, result.pose.shape[0] // max(footprints, 1))
     for q in result.pose[::every]:

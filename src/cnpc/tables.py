@@ -5,11 +5,14 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
+
+if TYPE_CHECKING:
+    from cnpc.cognition.planner import PlanResult
 
 
 def _fmt(value: Any) -> str:
@@ -94,4 +97,19 @@ def identify_table(summary: dict[str, Any]) -> Table:
     for stat in ("median", "p95"):
         table.add_row(f"{window}-step position error {stat} (m)", _fmt(train[key][stat]), _fmt(test[key][stat]), "")
     table.add_row("wall time (s)", _fmt(summary["timing"]["wall_s"]), "", "")
+    return table
+
+
+def plan_table(plan: PlanResult) -> Table:
+    """The detours of a plan, as Tables 6.1–6.3 give them: start and end points, φ, D and speed."""
+    table = Table(title=f"plan ({plan.method})", title_justify="left")
+    for column in ("start point", "end point", "φ", "samples", "D (m)", "speed (m/s)", "D / (φ Ts)"):
+        table.add_column(column, justify="right")
+    for d in plan.detours:
+        table.add_row(
+            f"({d.start_point[0]:.4f}, {d.start_point[1]:.4f})", f"({d.end_point[0]:.4f}, {d.end_point[1]:.4f})",
+            str(d.samples), str(d.planned_samples), f"{d.distance:.4f}", f"{d.speed:.4f}", f"{d.thesis_speed:.4f}",
+        )  # fmt: skip
+    if not plan.detours:
+        table.add_row("nothing in the way", "", "", "", "", "", "")
     return table

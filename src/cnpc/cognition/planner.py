@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from cnpc.cognition.detect import Encounter, first_encounter
 from cnpc.cognition.obstacle import grow
@@ -44,6 +44,7 @@ from cnpc.settings import Settings
 from cnpc.trajectory import Reference
 
 Method = Literal["pso", "spline", "shortest", "none"]
+MAX_SWARM_WORK = 200_000  # particles × iterations of one detour's swarm
 
 
 class PlannerSettings(Settings):
@@ -52,19 +53,24 @@ class PlannerSettings(Settings):
     Attributes
     ----------
     method : {"pso", "spline", "shortest", "none"}, optional
-        Default ``"none"``: obstacles are only measured.  The detours are
-        collision-free paths, but tracking them is not yet (the robot cuts
-        their corners, docs/thesis.md S3), so re-planning is opted into.
+        Default ``"pso"`` when the scenario has obstacles.
     growth : tuple of float, optional
-        (Δψ, Δσ), m, by which each obstacle grows along x and y (Fig. 6.4);
-        default the robot's half length and half width (0.06, 0.07); each in [0, 10].
+        (Δψ, Δσ), m, by which each obstacle grows along x and y (Fig. 6.4),
+        each in [0, 10].  Default: the footprint's half diagonal on both axes
+        (0.092 m for the Boe-Bot, within the thesis's L/2 ≤ Δψ < L and
+        W/2 ≤ Δσ < W), which clears the robot whatever its heading; the
+        thesis's (L/2, W/2) = (0.06, 0.07) clears it only when it travels
+        along x (decision S4 in docs/thesis.md).
     margin : float
-        Clearance kept from the grown obstacles, m (0.005): detection and every
-        clearance check use them widened by this much.
+        Clearance kept from the grown obstacles for the controller's tracking
+        error, m (0.02): detection and every clearance check use them widened
+        by this much.  ``growth = [0.06, 0.07]`` with ``margin = 0`` is the
+        thesis's set-up (its start and end points, its grown boxes).
     steepness : float
         p of the obstacle model's sigmoid (6.4), m (0.001).
     population, iterations : int
-        The swarm's size and iterations (100, 100).
+        The swarm's size and iterations (100, 50: measured, 40 already reach within 0.3 % of the
+        shortest path on the thesis's cases).
     c1, c2 : float
         Acceleration constants of (6.9) (2, 2).
     inertia : float
@@ -77,19 +83,37 @@ class PlannerSettings(Settings):
 
     method: Method | None = None
     growth: tuple[Annotated[float, Field(ge=0, le=10)], ...] | None = Field(None, min_length=2, max_length=2)
-    margin: float = Field(0.005, ge=0, le=1)
+    margin: float = Field(0.02, ge=0, le=1)
     steepness: float = Field(1e-3, gt=0, le=1)
     population: int = Field(100, ge=2, le=10_000)
-    iterations: int = Field(100, ge=1, le=10_000)
+    iterations: int = Field(50, ge=1, le=10_000)
     c1: float = Field(2.0, ge=0, le=10)
     c2: float = Field(2.0, ge=0, le=10)
     inertia: float = Field(0.72, ge=0, le=1)
     clamp: float = Field(0.2, gt=0, le=10)
     seed: int | None = Field(None, ge=0, le=2**31 - 2)
 
+    @model_validator(mode="after")
+    def _bounded_swarm(self) -> PlannerSettings:
+        if self.population * self.iterations > MAX_SWARM_WORK:
+            raise ValueError(
+                f"population × iterations is {self.population * self.iterations}, more than {MAX_SWARM_WORK} "
+                "(about a second a detour)"
+            )
+        return self
+
     def method_for(self, obstacles: int) -> Method:
-        """The method in force: the given one, else ``"none"`` (see the class docstring)."""
-        return self.method if self.method is not None and obstacles else "none"
+        """The method in force: the given one, else ``"pso"`` with obstacles and ``"none"`` without."""
+        if not obstacles:
+            return "none"
+        return self.method if self.method is not None else "pso"
+
+    def growth_for(self, robot: RobotParams) -> tuple[float, float]:
+        """(Δψ, Δσ) in force: the given pair, else the footprint's half diagonal on both axes."""
+        if self.growth is not None:
+            return (float(self.growth[0]), float(self.growth[1]))
+        half_diagonal = 0.5 * math.hypot(robot.length, robot.width)
+        return (half_diagonal, half_diagonal)
 
 
 @dataclass(frozen=True)
@@ -300,7 +324,7 @@ def plan(
         An obstacle covers the start or the goal, or no clear detour exists.
     """
     method = settings.method_for(len(obstacles))
-    dpsi, dsigma = settings.growth or (0.5 * robot.length, 0.5 * robot.width)
+    dpsi, dsigma = settings.growth_for(robot)
     grown = tuple(grow(o, dpsi, dsigma) for o in obstacles)
     if method == "none" or not obstacles:
         return PlanResult(reference, reference, grown, (), method)
