@@ -54,10 +54,16 @@ def plot_plan(plan: PlanResult, obstacles: tuple[Obstacle, ...], ax: Axes | None
     )
     for d in plan.detours:
         ax.plot(*zip(d.start_point, d.end_point, strict=True), "s", color="tab:orange", markersize=5)
+    plural = "s" if len(plan.detours) != 1 else ""
+    return _plane(ax, f"{plan.original.name}: plan ({len(plan.detours)} detour{plural})")
+
+
+def _plane(ax: Axes, title: str) -> Axes:
+    """Finish an x–y plot: equal axes in metres, grid, legend."""
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title(f"{plan.original.name}: plan ({len(plan.detours)} detour{'s' if len(plan.detours) != 1 else ''})")
+    ax.set_title(title)
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize="small")
     return ax
@@ -83,13 +89,7 @@ def plot_path(result: RunResult, ax: Axes | None = None, footprints: int = 12) -
         fp = footprint(q, result.robot.length, result.robot.width)
         ax.add_patch(Polygon(fp, closed=True, fill=False, edgecolor="tab:blue", alpha=0.5, linewidth=0.8))
     ax.plot(*result.pose[0, :2], "o", color="tab:green", label="start")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_title(f"{ref.name}: path")
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize="small")
-    return ax
+    return _plane(ax, f"{ref.name}: path")
 
 
 def plot_errors(result: RunResult, ax: Axes | None = None) -> Axes:
