@@ -93,13 +93,14 @@ def test_thesis_cases_plan_with_every_method(case):
     obstacle = (Obstacle.box(centre, (0.18, 0.16)),)
     lengths = {}
     for method in ("spline", "pso", "shortest"):
-        faithful = PlannerSettings(method=method, growth=(0.06, 0.07), margin=0.0)  # the thesis's set-up
+        faithful = PlannerSettings(method=method, growth=(0.06, 0.07), margin=0.0, rounding=0.0, lead=0)  # thesis
         result = plan(ref, obstacle, ROBOT, faithful, np.random.default_rng(0))
         (detour,) = result.detours
         lengths[method] = detour.distance
         assert detour.speed <= ROBOT.max_speed + 1e-12
         new = result.reference
-        assert new.samples == ref.samples + detour.planned_samples - detour.samples
+        assert detour.replaced == detour.samples  # no lead in the thesis's set-up
+        assert new.samples == ref.samples + detour.planned_samples - detour.replaced
         stretch = new.pose[detour.start : detour.end + 1, :2]
         assert not segments_cross(stretch[:-1], stretch[1:], result.grown[0].vertices).any()
     assert lengths["pso"] <= lengths["spline"] + 1e-12
@@ -141,7 +142,9 @@ def test_a_run_with_a_planner_reports_its_detours():
                 "planner": {"method": "shortest"}}  # fmt: skip
     metrics = cnpc.run(scenario).metrics
     (replan,) = metrics["replans"]
-    assert replan["method"] == "shortest" and replan["samples"] >= 6 and replan["retimed"]
+    assert replan["method"] == "shortest" and replan["samples"] >= 6
+    assert replan["samples"] < replan["replaced"] <= replan["samples"] + 8  # the lead: up to 4 samples each way
+    assert replan["planned_samples"] >= replan["replaced"] and replan["speed"] <= 0.165
     assert set(replan["window_mse"]) == {"x", "y", "theta"} and len(metrics["compute"]["planning_ms"]) == 1
     assert cnpc.run({**scenario, "planner": {}}).metrics["replans"][0]["method"] == "pso"  # the default
     assert cnpc.run({**scenario, "planner": {"method": "none"}}).metrics["replans"] == []
@@ -165,12 +168,14 @@ def test_cnpc_plan_writes_the_plan_and_its_plot(tmp_path):
     assert bad.returncode == 2 and "population × iterations" in bad.stderr
 
 
-def test_nmpc_tracks_the_thesis_detours_without_collision():
+@pytest.mark.parametrize("controller", ["kanayama", "nmpc"])
+@pytest.mark.parametrize("method", ["pso", "spline", "shortest"])
+def test_the_thesis_detours_are_tracked_without_collision(controller, method):
     for centre, kind in THESIS.values():
-        scenario = {"trajectory": {"kind": kind}, "controller": {"kind": "nmpc"},
+        scenario = {"trajectory": {"kind": kind}, "controller": {"kind": controller}, "planner": {"method": method},
                     "obstacles": [{"center": list(centre), "size": [0.18, 0.16]}]}  # fmt: skip
         metrics = cnpc.run(scenario).metrics
-        assert metrics["obstacles"]["collisions"] == 0 and len(metrics["replans"]) == 1
+        assert metrics["obstacles"]["collisions"] == 0 and len(metrics["replans"]) == 1, (kind, metrics["obstacles"])
 
 
 @pytest.mark.parametrize(
@@ -181,9 +186,12 @@ def test_nmpc_tracks_the_thesis_detours_without_collision():
          "obstacles": [{"center": [0.6, 0.6], "size": [0.1, 0.1]}, {"vertices": [[1.3, 1.4], [1.5, 1.3], [1.5, 1.5]]}]},
         {"trajectory": {"kind": "square"},
          "obstacles": [{"center": [0.45, 0.0], "size": [0.1, 0.16]}, {"center": [0.55, 0.0], "size": [0.1, 0.16]}]},
+        {"trajectory": {"kind": "waypoints", "points": [[0, 0], [1.5, 0], [1.5, 1.5]], "speed": 0.12},
+         "obstacles": [{"center": [0.8, 0.0], "size": [0.2, 0.2]}, {"center": [1.5, 0.8], "size": [0.2, 0.2]}]},
     ],
-    ids=["vertical side", "diagonal, two obstacles, a triangle", "two touching boxes"],
+    ids=["vertical side", "diagonal, two obstacles, a triangle", "two touching boxes", "waypoints, two obstacles"],
 )  # fmt: skip
-def test_other_cases_get_collision_free_runs(scenario):
-    metrics = cnpc.run({**scenario, "controller": {"kind": "nmpc"}}).metrics
+@pytest.mark.parametrize("controller", ["kanayama", "nmpc"])
+def test_other_cases_get_collision_free_runs(scenario, controller):
+    metrics = cnpc.run({**scenario, "controller": {"kind": controller}}).metrics
     assert metrics["obstacles"]["collisions"] == 0 and metrics["replans"]

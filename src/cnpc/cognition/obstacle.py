@@ -81,3 +81,18 @@ def grow(obstacle: Obstacle, dpsi: float, dsigma: float) -> Obstacle:
     offsets = np.array([[dpsi, dsigma], [-dpsi, dsigma], [-dpsi, -dsigma], [dpsi, -dsigma]])
     moved = (obstacle.vertices[:, None, :] + offsets[None, :, :]).reshape(-1, 2)
     return Obstacle(convex_hull(moved))
+
+
+def round_corners(obstacle: Obstacle, radius: float, sides: int = 16) -> Obstacle:
+    """The obstacle widened by a disk of ``radius`` (a Minkowski sum), the disk drawn as a ``sides``-gon around it.
+
+    A path that clears the result keeps ``radius`` from the obstacle and goes
+    round each of its corners on (a polygon about) an arc of that radius, so
+    its heading turns over a stretch of path instead of at a point.  The
+    polygon circumscribes the disk, so the clearance is at least ``radius``.
+    """
+    if radius <= 0:
+        return obstacle
+    angles = np.linspace(0.0, 2.0 * np.pi, sides, endpoint=False)
+    disk = radius / np.cos(np.pi / sides) * np.column_stack([np.cos(angles), np.sin(angles)])
+    return Obstacle(convex_hull((obstacle.vertices[:, None, :] + disk[None, :, :]).reshape(-1, 2)))

@@ -33,8 +33,8 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import Field, model_validator
 
-from cnpc.cognition.detect import Encounter, first_encounter
-from cnpc.cognition.obstacle import grow
+from cnpc.cognition.detect import Encounter, first_encounter, inside_matrix
+from cnpc.cognition.obstacle import ObstacleModel, grow, round_corners
 from cnpc.cognition.pso import ChordFrame, swarm
 from cnpc.cognition.shortest import PlanningError, path_length, shortest_path
 from cnpc.cognition.spline import evaluate
@@ -60,12 +60,22 @@ class PlannerSettings(Settings):
         (0.092 m for the Boe-Bot, within the thesis's L/2 ≤ Δψ < L and
         W/2 ≤ Δσ < W), which clears the robot whatever its heading; the
         thesis's (L/2, W/2) = (0.06, 0.07) clears it only when it travels
-        along x (decision S4 in docs/thesis.md).
+        along x (decision S3 in docs/thesis.md).
     margin : float
         Clearance kept from the grown obstacles for the controller's tracking
         error, m (0.02): detection and every clearance check use them widened
-        by this much.  ``growth = [0.06, 0.07]`` with ``margin = 0`` is the
-        thesis's set-up (its start and end points, its grown boxes).
+        by this much.
+    rounding : float
+        The detour keeps this much more clearance and rounds every corner of
+        the obstacles on an arc of this radius, m (0.05), so that its heading
+        turns gradually (`cnpc.cognition.obstacle.round_corners`).
+    lead : int
+        The detour leaves the reference this many samples before the detected
+        start point and rejoins it this many after the end point (4), so that
+        it turns away gently.  ``growth = [0.06, 0.07]``, ``margin = 0``,
+        ``rounding = 0``, ``lead = 0`` is the thesis's set-up (its start and
+        end points, its grown boxes); the defaults are what a robot with this
+        inertia can track without touching the obstacle (docs/thesis.md S3).
     steepness : float
         p of the obstacle model's sigmoid (6.4), m (0.001).
     population, iterations : int
@@ -84,6 +94,8 @@ class PlannerSettings(Settings):
     method: Method | None = None
     growth: tuple[Annotated[float, Field(ge=0, le=10)], ...] | None = Field(None, min_length=2, max_length=2)
     margin: float = Field(0.02, ge=0, le=1)
+    rounding: float = Field(0.05, ge=0, le=1)
+    lead: int = Field(4, ge=0, le=1000)
     steepness: float = Field(1e-3, gt=0, le=1)
     population: int = Field(100, ge=2, le=10_000)
     iterations: int = Field(50, ge=1, le=10_000)
@@ -121,15 +133,19 @@ class Detour:
     """One re-planned stretch (a row of Tables 6.1–6.3).
 
     ``start`` and ``end`` are sample indices in the re-planned reference
-    (``end = start + planned_samples``); ``samples`` is φ, the stretch's
-    samples in the original; ``distance`` is D (6.7); ``speed`` is D over the
-    detour's own time, ``thesis_speed`` D / (φ Ts) (6.8).
+    (``end = start + planned_samples``); ``samples`` is φ, the detected
+    stretch's samples in the original (start point to end point, §6.2.1.1);
+    ``replaced`` the original samples the detour replaces (φ plus the lead on
+    each side); ``distance`` is D (6.7) of the detour; ``speed`` is D over the
+    detour's own time; ``thesis_speed`` is D / (replaced Ts), the check of
+    (6.8) when the detour keeps the replaced stretch's time.
     """
 
     method: str
     start: int
     end: int
     samples: int
+    replaced: int
     planned_samples: int
     start_point: tuple[float, float]
     end_point: tuple[float, float]
@@ -142,14 +158,14 @@ class Detour:
 
     @property
     def retimed(self) -> bool:
-        """Whether the detour needed more samples than φ to keep within max_speed."""
-        return self.planned_samples > self.samples
+        """Whether the detour needed more samples than it replaced to keep within max_speed (or clear)."""
+        return self.planned_samples > self.replaced
 
     def to_dict(self) -> dict[str, Any]:
         """The detour as JSON-ready data (without the wall-clock ``planning_ms``)."""
         return {
             "method": self.method, "start": self.start, "end": self.end, "samples": self.samples,
-            "planned_samples": self.planned_samples, "retimed": self.retimed,
+            "replaced": self.replaced, "planned_samples": self.planned_samples, "retimed": self.retimed,
             "start_point": list(self.start_point), "end_point": list(self.end_point),
             "distance": self.distance, "speed": self.speed, "thesis_speed": self.thesis_speed,
             "obstacles": list(self.obstacles), "iterations": self.iterations,
@@ -330,11 +346,14 @@ def plan(
         return PlanResult(reference, reference, grown, (), method)
     # Detection and clearance use the grown obstacles widened by the margin, judged with a hair's
     # tolerance, so that no plan grazes a grown obstacle's corner in floating point.
-    planning = tuple(grow(o, dpsi + settings.margin, dsigma + settings.margin) for o in obstacles)
+    planning = tuple(
+        round_corners(grow(o, dpsi + settings.margin, dsigma + settings.margin), settings.rounding) for o in obstacles
+    )
     ref, detours, k = reference, [], 0
-    while (hit := first_encounter(ref.pose[:, :2], planning, k)) is not None:
+    while (found := first_encounter(ref.pose[:, :2], planning, k)) is not None:
         began = time.perf_counter()
-        path, iterations = _detour(method, ref, hit, planning, settings, rng)
+        hit = _with_lead(found, ref, planning, settings.lead, k)
+        path, iterations = _detour(method, ref, hit, found.samples, planning, settings, rng)
         ts, phi = ref.sample_time, hit.samples
         points = _resample(path, phi, robot, ts, planning)
         distance, n = path_length(points), len(points) - 1
@@ -342,7 +361,7 @@ def plan(
             raise PlanningError("the re-planned reference would need more than 100000 samples")
         ref = _splice(ref, hit.start, hit.end, points)
         detours.append(Detour(
-            method, hit.start, hit.start + n, phi, n,
+            method, hit.start, hit.start + n, found.samples, phi, n,
             tuple(map(float, path[0])), tuple(map(float, path[-1])),
             distance, distance / (n * ts), distance / (phi * ts), hit.obstacles, iterations,
             (time.perf_counter() - began) * 1e3,
@@ -351,16 +370,33 @@ def plan(
     return PlanResult(ref, reference, grown, tuple(detours), method)
 
 
-def _detour(method: str, ref: Reference, hit: Encounter, grown: tuple[Obstacle, ...],
+def _with_lead(hit: Encounter, ref: Reference, planning: tuple[Obstacle, ...], lead: int, floor: int) -> Encounter:
+    """The encounter widened by ``lead`` samples each way: not before ``floor`` (the last detour's end),
+    not past the reference's end, and ending on a sample outside every obstacle."""
+    start = max(hit.start - lead, floor, 0)
+    end = min(hit.end + lead, ref.samples - 1)
+    models = [ObstacleModel.of(o) for o in planning]
+    while end > hit.end and inside_matrix(ref.pose[end : end + 1, :2], models).any():
+        end -= 1
+    return Encounter(start, end, hit.obstacles, hit.side)
+
+
+def _detour(method: str, ref: Reference, hit: Encounter, phi: int, grown: tuple[Obstacle, ...],
             settings: PlannerSettings, rng: np.random.Generator) -> tuple[np.ndarray, int]:  # fmt: skip
+    """The path of one detour over ``hit`` (lead included); the swarm gets φ − 2 via-points (6.9), φ the detected
+    stretch's samples, or as many as the spline has inner knots."""
     start, end = ref.pose[hit.start, :2], ref.pose[hit.end, :2]
     if method == "shortest":
         return shortest_path(start, end, grown, GRAZE), 0
     frame = ChordFrame.of(start, end)
-    knots = _spline_knots(frame, grown, hit.obstacles, hit.side)
+    # The side of Fig. 6.6, unless the other side's bounding polyline is shorter (a centre on the chord is a tie
+    # that floating point would break at random).
+    options = {side: _spline_knots(frame, grown, hit.obstacles, side) for side in (hit.side, -hit.side)}
+    side = min(options, key=lambda sd: (round(path_length(options[sd]), 9), sd != hit.side))
+    knots = options[side]
     if method == "spline":
-        return _spline_detour(frame, grown, knots, hit.side), 0
-    initial = _initial_vias(knots, max(hit.samples - 2, 1), hit.side)
+        return _spline_detour(frame, grown, knots, side), 0
+    initial = _initial_vias(knots, max(phi - 2, 1), side)
     result = swarm(frame, initial, grown, GRAZE, rng, settings.population, settings.iterations,
                    settings.c1, settings.c2, settings.inertia, settings.clamp)  # fmt: skip
     if not np.isfinite(result.fitness):
