@@ -170,7 +170,7 @@ def _plan(args: argparse.Namespace, console: Console, interrupts: Interrupts) ->
     from cnpc.output import save_plan
     from cnpc.pipeline import plan_scenario
     from cnpc.scenario import load_scenario
-    from cnpc.tables import plan_table
+    from cnpc.tables import detours_table
 
     scenario = load_scenario(args.scenario, args.overrides)
     out = Path(args.out) if args.out else Path("results") / f"{scenario.name}-plan"
@@ -178,7 +178,8 @@ def _plan(args: argparse.Namespace, console: Console, interrupts: Interrupts) ->
     planned = plan_scenario(scenario)
     interrupts.check()
     save_plan(planned, scenario.obstacle_shapes(), out, scenario.resolved())
-    console.print(plan_table(planned))
+    rows = [d.to_dict() for d in planned.detours]
+    console.print(detours_table(rows, f"plan ({planned.method}): {len(rows)} detour{'s' if len(rows) != 1 else ''}"))
     console.print(f"plan in {out}/plan.json, plot in {out}/plots/plan.png")
 
 

@@ -5,14 +5,11 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
-
-if TYPE_CHECKING:
-    from cnpc.cognition.planner import PlanResult
 
 
 def _fmt(value: Any) -> str:
@@ -64,6 +61,8 @@ def corners_table(metrics: dict[str, Any]) -> Table | None:
 
 def print_metrics(console: Console, metrics: dict[str, Any], title: str) -> None:
     console.print(metrics_table(metrics, title))
+    if metrics.get("replans"):
+        console.print(detours_table(metrics["replans"], "detours of the cognitive layer (Tables 6.1-6.3)"))
     corners = corners_table(metrics)
     if corners is not None:
         console.print(corners)
@@ -100,16 +99,18 @@ def identify_table(summary: dict[str, Any]) -> Table:
     return table
 
 
-def plan_table(plan: PlanResult) -> Table:
-    """The detours of a plan, as Tables 6.1–6.3 give them: start and end points, φ, D and speed."""
-    table = Table(title=f"plan ({plan.method})", title_justify="left")
-    for column in ("start point", "end point", "φ", "samples", "D (m)", "speed (m/s)", "D / (φ Ts)"):
+def detours_table(detours: list[dict[str, Any]], title: str = "detours") -> Table:
+    """The planner's detours as Tables 6.1–6.3 give them: start and end points, φ, D, speed, window MSE."""
+    table = Table(title=title, title_justify="left")
+    window = any("window_mse" in d for d in detours)
+    columns = ["method", "start point", "end point", "φ", "samples", "D (m)", "speed (m/s)"]
+    for column in columns + (["window MSE x / y / θ"] if window else []):
         table.add_column(column, justify="right")
-    for d in plan.detours:
-        table.add_row(
-            f"({d.start_point[0]:.4f}, {d.start_point[1]:.4f})", f"({d.end_point[0]:.4f}, {d.end_point[1]:.4f})",
-            str(d.samples), str(d.planned_samples), f"{d.distance:.4f}", f"{d.speed:.4f}", f"{d.thesis_speed:.4f}",
-        )  # fmt: skip
-    if not plan.detours:
-        table.add_row("nothing in the way", "", "", "", "", "", "")
+    for d in detours:
+        (sx, sy), (ex, ey) = d["start_point"], d["end_point"]
+        row = [d["method"], f"({sx:.4f}, {sy:.4f})", f"({ex:.4f}, {ey:.4f})", str(d["samples"]),
+               str(d["planned_samples"]), f"{d['distance']:.4f}", f"{d['speed']:.4f}"]  # fmt: skip
+        if window:
+            row.append(" / ".join(_fmt(d["window_mse"][k]) for k in ("x", "y", "theta")))
+        table.add_row(*row)
     return table

@@ -83,7 +83,7 @@ def grow(obstacle: Obstacle, dpsi: float, dsigma: float) -> Obstacle:
     return Obstacle(convex_hull(moved))
 
 
-def round_corners(obstacle: Obstacle, radius: float, sides: int = 16) -> Obstacle:
+def round_corners(obstacle: Obstacle, radius: float, sides: int = 8) -> Obstacle:
     """The obstacle widened by a disk of ``radius`` (a Minkowski sum), the disk drawn as a ``sides``-gon around it.
 
     A path that clears the result keeps ``radius`` from the obstacle and goes
