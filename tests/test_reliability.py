@@ -196,7 +196,9 @@ def test_an_interrupted_run_leaves_nothing(tmp_path, signum, after):
     time.sleep(after)
     proc.send_signal(signum)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 128 + signum, err
+    # 128 + signum from cnpc's handler; -signum if the signal beat the interpreter's own start-up (before any
+    # Python runs, the default action kills it, which a shell also shows as 128 + signum)
+    assert proc.returncode in (128 + signum, -signum), err
     assert "Traceback" not in err
     assert list(tmp_path.iterdir()) == []
 
