@@ -49,6 +49,16 @@ def test_steady_mse_keeps_t_from_ten_seconds():
     assert short["mse_steady"] == {"x": None, "y": None, "theta": None}
 
 
+def test_speed_error_rms_sees_ringing_by_hand():
+    # v_r = 1, w_r = 0; the robot's v runs linearly from 0 to 1 and w from 0 to -2 over 30 samples.
+    m = compute_metrics(make_result(np.zeros((30, 3))))
+    k = np.arange(20, 30)  # t >= 10 s
+    v, w = k / 29, -2 * k / 29
+    assert m["speed_error_rms"]["linear"] == pytest.approx(np.sqrt(np.mean((v - 1) ** 2)))
+    assert m["speed_error_rms"]["angular"] == pytest.approx(np.sqrt(np.mean(w**2)))
+    assert compute_metrics(make_result(np.zeros((5, 3))))["speed_error_rms"] == {"linear": None, "angular": None}
+
+
 def test_theta_error_is_wrapped():
     e = world_errors(np.array([[0, 0, 3.0]]), np.array([[0, 0, -3.0]]))
     assert e[0, 2] == pytest.approx(6.0 - 2 * np.pi)

@@ -65,6 +65,22 @@ def obstacle_metrics(
     return {"collisions": collisions, "min_clearance": float(clearance)}
 
 
+def speed_error_rms(result: RunResult) -> dict[str, float | None]:
+    """RMS of v − v_r (m/s) and ω − w_r (rad/s) over t ≥ 10 s: the ringing the MSE at the samples hides.
+
+    A robot that hops between sample points with period-2 speed ringing can
+    sit on every reference pose (small MSE) while its speed alternates round
+    v_r; this sees it.  None for a run shorter than 10 s.
+    """
+    ref = result.reference
+    steady = ref.t >= STEADY_AFTER_S
+    if not np.any(steady):
+        return {"linear": None, "angular": None}
+    dv = result.speeds[steady, 0] - ref.v[steady]
+    dw = result.speeds[steady, 1] - ref.w[steady]
+    return {"linear": float(np.sqrt(np.mean(dv**2))), "angular": float(np.sqrt(np.mean(dw**2)))}
+
+
 def _replans(result: RunResult, errors: np.ndarray) -> list[dict[str, Any]]:
     """Each detour of the cognitive layer (Tables 6.1–6.3) with the MSE over its avoidance window."""
     if result.plan is None:
@@ -90,6 +106,7 @@ def compute_metrics(result: RunResult) -> dict[str, Any]:
     """All metrics of a run as a JSON-ready dictionary.
 
     Keys: ``samples``, ``sample_time``, ``controller``, ``mse``, ``mse_all``,
+    ``speed_error_rms`` (``linear``, m/s, and ``angular``, rad/s, over t ≥ 10 s),
     ``mse_steady`` (each ``{"x", "y", "theta"}``), ``max_abs_error``
     (``x, y, theta, position``), ``peak`` (``torque_right, torque_left,
     linear_speed, angular_speed, wheel_speed``), ``obstacles``
@@ -147,6 +164,7 @@ def compute_metrics(result: RunResult) -> dict[str, Any]:
             "wheel_speed": float(np.max(np.abs(result.wheel_speeds))),
         },
         "obstacles": obstacle_metrics(result.pose, result.robot, result.obstacles),
+        "speed_error_rms": speed_error_rms(result),
         "path_length": float(np.sum(np.hypot(*np.diff(result.pose[:, :2], axis=0).T))),
         "reference_length": ref.length(),
         "control_energy": float(np.sum(tau**2)),

@@ -34,6 +34,11 @@ def metrics_table(metrics: dict[str, Any], title: str = "metrics") -> Table:
     units = {"torque_right": "N m", "torque_left": "N m", "linear_speed": "m/s", "angular_speed": "rad/s"}
     for name, unit in units.items():
         table.add_row(f"peak {name} ({unit})", _fmt(peak[name]), "", "", "")
+    speed = metrics.get("speed_error_rms")
+    if isinstance(speed, dict):
+        table.add_row(
+            "speed error RMS, t ≥ 10 s (m/s, rad/s)", _fmt(speed.get("linear")), _fmt(speed.get("angular")), "", ""
+        )
     for name in ("path_length", "control_energy", "torque_smoothness", "saturated_fraction"):
         table.add_row(name, _fmt(metrics[name]), "", "", "")
     obstacles = metrics["obstacles"]
