@@ -59,15 +59,18 @@ def choose_side(start: np.ndarray, end: np.ndarray, centre: np.ndarray) -> int:
     return -1 if chord[0] * to_centre[1] - chord[1] * to_centre[0] > 0 else 1
 
 
-def first_encounter(points: np.ndarray, grown: tuple[Obstacle, ...], from_sample: int = 0) -> Encounter | None:
+def first_encounter(
+    points: np.ndarray, grown: tuple[Obstacle, ...], models: list[ObstacleModel], from_sample: int = 0
+) -> Encounter | None:
     """The first stretch at or after ``from_sample`` that enters a grown obstacle, or None.
+
+    ``models`` are the grown obstacles' networks (`ObstacleModel.of`), one each.
 
     Raises
     ------
     PlanningError
         If a grown obstacle covers the path's first or last sample.
     """
-    models = [ObstacleModel.of(g) for g in grown]
     inside = inside_matrix(points, models)
     hit = inside.any(axis=1)
     if hit[0]:

@@ -41,7 +41,7 @@ from cnpc.cognition.spline import evaluate
 from cnpc.geometry import Obstacle, segments_cross
 from cnpc.robot import RobotParams
 from cnpc.settings import Settings
-from cnpc.trajectory import Reference
+from cnpc.trajectory import MAX_SAMPLES, Reference
 
 Method = Literal["pso", "spline", "shortest", "none"]
 MAX_SWARM_WORK = 200_000  # particles × iterations of one detour's swarm
@@ -176,6 +176,8 @@ class Detour:
 class PlanResult:
     """What the planner hands the closed loop: the new reference, and what it did.
 
+    A plan that cannot be made raises `PlanningError`, so a result is a success.
+
     Attributes
     ----------
     reference : Reference
@@ -192,11 +194,6 @@ class PlanResult:
     grown: tuple[Obstacle, ...]
     detours: tuple[Detour, ...]
     method: str
-
-    @property
-    def success(self) -> bool:
-        """Always true for a result: a plan that cannot be made raises `PlanningError`."""
-        return True
 
 
 def _spline_knots(frame: ChordFrame, grown: tuple[Obstacle, ...], touched: tuple[int, ...], side: int) -> np.ndarray:
@@ -305,11 +302,7 @@ def _splice(ref: Reference, start: int, end: int, points: np.ndarray) -> Referen
     n = len(points) - 1
     steps = np.diff(points, axis=0)
     heading = np.arctan2(steps[:, 1], steps[:, 0])
-    theta = np.empty(n + 1)
-    previous = ref.pose[start, 2]
-    for j in range(n):  # unwrap each heading to the one nearest the last
-        theta[j] = previous = heading[j] + 2 * np.pi * np.round((previous - heading[j]) / (2 * np.pi))
-    theta[n] = ref.pose[end, 2]
+    theta = np.append(np.unwrap(np.concatenate([[ref.pose[start, 2]], heading]))[1:], ref.pose[end, 2])
     ts = ref.sample_time
     detour_pose = np.column_stack([points, theta])
     v = np.append(np.hypot(steps[:, 0], steps[:, 1]) / ts, ref.v[end])
@@ -349,16 +342,17 @@ def plan(
     planning = tuple(
         round_corners(grow(o, dpsi + settings.margin, dsigma + settings.margin), settings.rounding) for o in obstacles
     )
+    models = [ObstacleModel.of(o, settings.steepness) for o in planning]
     ref, detours, k = reference, [], 0
-    while (found := first_encounter(ref.pose[:, :2], planning, k)) is not None:
+    while (found := first_encounter(ref.pose[:, :2], planning, models, k)) is not None:
         began = time.perf_counter()
-        hit = _with_lead(found, ref, planning, settings.lead, k)
-        path, iterations = _detour(method, ref, hit, found.samples, planning, settings, rng)
+        hit = _with_lead(found, ref, models, settings.lead, k)
+        path, iterations = _detour(method, ref, hit, found.samples, planning, models, settings, rng)
         ts, phi = ref.sample_time, hit.samples
         points = _resample(path, phi, robot, ts, planning)
         distance, n = path_length(points), len(points) - 1
-        if ref.samples + n - phi > 100_000:
-            raise PlanningError("the re-planned reference would need more than 100000 samples")
+        if ref.samples + n - phi > MAX_SAMPLES:
+            raise PlanningError(f"the re-planned reference would need more than {MAX_SAMPLES} samples")
         ref = _splice(ref, hit.start, hit.end, points)
         detours.append(Detour(
             method, hit.start, hit.start + n, found.samples, phi, n,
@@ -370,19 +364,19 @@ def plan(
     return PlanResult(ref, reference, grown, tuple(detours), method)
 
 
-def _with_lead(hit: Encounter, ref: Reference, planning: tuple[Obstacle, ...], lead: int, floor: int) -> Encounter:
+def _with_lead(hit: Encounter, ref: Reference, models: list[ObstacleModel], lead: int, floor: int) -> Encounter:
     """The encounter widened by ``lead`` samples each way: not before ``floor`` (the last detour's end),
-    not past the reference's end, and ending on a sample outside every obstacle."""
+    not past the reference's end, and ending on a sample outside every obstacle (``models``)."""
     start = max(hit.start - lead, floor, 0)
     end = min(hit.end + lead, ref.samples - 1)
-    models = [ObstacleModel.of(o) for o in planning]
     while end > hit.end and inside_matrix(ref.pose[end : end + 1, :2], models).any():
         end -= 1
     return Encounter(start, end, hit.obstacles, hit.side)
 
 
 def _detour(method: str, ref: Reference, hit: Encounter, phi: int, grown: tuple[Obstacle, ...],
-            settings: PlannerSettings, rng: np.random.Generator) -> tuple[np.ndarray, int]:  # fmt: skip
+            models: list[ObstacleModel], settings: PlannerSettings,
+            rng: np.random.Generator) -> tuple[np.ndarray, int]:  # fmt: skip
     """The path of one detour over ``hit`` (lead included); the swarm gets φ − 2 via-points (6.9), φ the detected
     stretch's samples, or as many as the spline has inner knots."""
     start, end = ref.pose[hit.start, :2], ref.pose[hit.end, :2]
@@ -397,7 +391,7 @@ def _detour(method: str, ref: Reference, hit: Encounter, phi: int, grown: tuple[
     if method == "spline":
         return _spline_detour(frame, grown, knots, side), 0
     initial = _initial_vias(knots, max(phi - 2, 1), side)
-    result = swarm(frame, initial, grown, GRAZE, rng, settings.population, settings.iterations,
+    result = swarm(frame, initial, grown, models, GRAZE, rng, settings.population, settings.iterations,
                    settings.c1, settings.c2, settings.inertia, settings.clamp)  # fmt: skip
     if not np.isfinite(result.fitness):
         raise PlanningError("the swarm found no clear detour; raise planner.population or planner.iterations")

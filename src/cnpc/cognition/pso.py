@@ -81,6 +81,7 @@ def swarm(
     frame: ChordFrame,
     initial: np.ndarray,
     grown: tuple[Obstacle, ...],
+    models: list[ObstacleModel],
     margin: float,
     rng: np.random.Generator,
     population: int = 100,
@@ -92,9 +93,9 @@ def swarm(
 ) -> SwarmResult:
     """Search via-points (n_v, 2 chord coordinates) starting around ``initial`` (n_v, 2).
 
-    Returns the best path in world coordinates, start and end included.
+    ``models`` are the grown obstacles' networks, for CA₁.  Returns the best
+    path in world coordinates, start and end included.
     """
-    models = [ObstacleModel.of(g) for g in grown]
     n_v = initial.shape[0]
     scale = frame.length
     ends = np.array([[0.0, 0.0], [frame.length, 0.0]])
