@@ -72,28 +72,23 @@ def read_manifest(folder: Path) -> dict[str, Any] | None:
     return data if ok else None
 
 
-def owns(path: Path) -> bool:
-    """True when ``path`` is a file that cnpc wrote and nobody has changed since."""
-    manifest = read_manifest(path.parent)
-    if manifest is None or path.is_symlink() or not path.is_file():
-        return False
+def _unchanged(path: Path, recorded: str | None) -> bool:
+    """True when ``path`` is a plain file whose SHA-256 is ``recorded`` (the manifest's entry for it)."""
     try:
-        return manifest["files"].get(path.name) == _digest(path)
+        return recorded is not None and not path.is_symlink() and path.is_file() and _digest(path) == recorded
     except OSError:
         return False
 
 
+def owns(path: Path) -> bool:
+    """True when ``path`` is a file that cnpc wrote and nobody has changed since."""
+    manifest = read_manifest(path.parent)
+    return manifest is not None and _unchanged(path, manifest["files"].get(path.name))
+
+
 def _foreign(folder: Path, manifest: dict[str, Any]) -> list[str]:
     files = manifest["files"]
-    foreign = []
-    for rel, path in _entries(folder):
-        try:
-            mine = not path.is_symlink() and path.is_file() and files.get(rel) == _digest(path)
-        except OSError:
-            mine = False
-        if not mine:
-            foreign.append(rel)
-    return sorted(foreign)
+    return sorted(rel for rel, path in _entries(folder) if not _unchanged(path, files.get(rel)))
 
 
 def _write_manifest(folder: Path, kind: str, identity: dict[str, Any], files: dict[str, str]) -> None:
