@@ -22,6 +22,8 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from rich.console import Console
 
+    from cnpc.scenario import Scenario
+
 from cnpc.errors import CnpcError
 
 EXIT_USAGE = 2
@@ -69,14 +71,11 @@ class Interrupts:
             raise Terminated
 
 
-def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="cnpc", description="Cognitive neural predictive control of a differential-drive robot."
-    )
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    run = sub.add_parser("run", help="run a scenario and write metrics, trajectory and plots")
-    run.add_argument("scenario", nargs="?", help="scenario TOML file (default: the thesis lemniscate case)")
-    run.add_argument(
+def _scenario_command(sub: argparse._SubParsersAction, name: str, help_text: str, suffix: str) -> None:
+    """A command that takes a scenario, ``--set`` overrides and ``--out`` (default ``results/<name><suffix>``)."""
+    command = sub.add_parser(name, help=help_text)
+    command.add_argument("scenario", nargs="?", help="scenario TOML file (default: the thesis lemniscate case)")
+    command.add_argument(
         "--set",
         dest="overrides",
         action="append",
@@ -84,19 +83,31 @@ def _parser() -> argparse.ArgumentParser:
         metavar="KEY.PATH=VALUE",
         help="override a scenario key, e.g. --set robot.mass=0.7 (repeatable)",
     )
-    run.add_argument("--out", metavar="DIR", help="results folder (default: results/<scenario name>)")
-    ident = sub.add_parser("identify", help="train the posture identifier (chapter 4) on a scenario's robot")
-    ident.add_argument("scenario", nargs="?", help="scenario TOML file (default: the thesis lemniscate case)")
-    ident.add_argument(
-        "--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE", help="override a key"
+    command.add_argument("--out", metavar="DIR", help=f"results folder (default: results/<scenario name>{suffix})")
+    command.set_defaults(out_suffix=suffix)
+
+
+def _scenario_and_target(args: argparse.Namespace) -> tuple[Scenario, Path]:
+    """The command's scenario and its results folder, the folder checked before any work (never after it)."""
+    from cnpc.folders import check_target
+    from cnpc.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario, args.overrides)
+    out = Path(args.out) if args.out else Path("results") / f"{scenario.name}{args.out_suffix}"
+    check_target(out)
+    return scenario, out
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="cnpc", description="Cognitive neural predictive control of a differential-drive robot."
     )
-    ident.add_argument("--out", metavar="DIR", help="results folder (default: results/<scenario name>-identifier)")
-    planner = sub.add_parser("plan", help="re-plan a scenario's path round its obstacles (chapter 6), without running")
-    planner.add_argument("scenario", nargs="?", help="scenario TOML file (default: the thesis lemniscate case)")
-    planner.add_argument(
-        "--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE", help="override a key"
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _scenario_command(sub, "run", "run a scenario and write metrics, trajectory and plots", "")
+    _scenario_command(sub, "identify", "train the posture identifier (chapter 4) on a scenario's robot", "-identifier")
+    _scenario_command(
+        sub, "plan", "re-plan a scenario's path round its obstacles (chapter 6), without running", "-plan"
     )
-    planner.add_argument("--out", metavar="DIR", help="results folder (default: results/<scenario name>-plan)")
     show = sub.add_parser("show", help="print the metrics of a results folder")
     show.add_argument("directory", metavar="DIR")
     export = sub.add_parser("export", help="export a run's wheel commands to a real robot")
@@ -113,14 +124,10 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _run(args: argparse.Namespace, console: Console, interrupts: Interrupts) -> None:
-    from cnpc.folders import check_target
     from cnpc.pipeline import run
-    from cnpc.scenario import load_scenario
     from cnpc.tables import print_metrics, progress_bar
 
-    scenario = load_scenario(args.scenario, args.overrides)
-    out = Path(args.out) if args.out else Path("results") / scenario.name
-    check_target(out)  # before the run, not after it
+    scenario, out = _scenario_and_target(args)
     samples = scenario.reference().samples
     with progress_bar(console) as progress:
         task = progress.add_task(f"{scenario.name}: simulating", total=samples)
@@ -138,15 +145,11 @@ def _run(args: argparse.Namespace, console: Console, interrupts: Interrupts) -> 
 
 
 def _identify(args: argparse.Namespace, console: Console, interrupts: Interrupts) -> None:
-    from cnpc.folders import check_target
     from cnpc.output import save_identification
     from cnpc.pipeline import identify
-    from cnpc.scenario import load_scenario
     from cnpc.tables import identify_table, progress_bar
 
-    scenario = load_scenario(args.scenario, args.overrides)
-    out = Path(args.out) if args.out else Path("results") / f"{scenario.name}-identifier"
-    check_target(out)
+    scenario, out = _scenario_and_target(args)
     settings = scenario.identifier
     with progress_bar(console) as progress:
         tasks = {
@@ -166,15 +169,11 @@ def _identify(args: argparse.Namespace, console: Console, interrupts: Interrupts
 
 
 def _plan(args: argparse.Namespace, console: Console, interrupts: Interrupts) -> None:
-    from cnpc.folders import check_target
     from cnpc.output import save_plan
     from cnpc.pipeline import plan_scenario
-    from cnpc.scenario import load_scenario
     from cnpc.tables import detours_table
 
-    scenario = load_scenario(args.scenario, args.overrides)
-    out = Path(args.out) if args.out else Path("results") / f"{scenario.name}-plan"
-    check_target(out)
+    scenario, out = _scenario_and_target(args)
     planned = plan_scenario(scenario)
     interrupts.check()
     save_plan(planned, scenario.obstacle_shapes(), out, scenario.resolved())
