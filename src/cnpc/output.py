@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -132,19 +132,39 @@ def save_run(result: RunResult, directory: str | Path) -> Path:
     pathlib.Path
         The folder written.
     """
-    target = Path(directory)
-    metrics = strict_json(result.metrics)  # before anything is written
-    scenario = tomli_w.dumps(result.scenario) if result.scenario is not None else None
+    texts = {METRICS: strict_json(result.metrics), TRAJECTORY: trajectory_csv(result)}
+    return _write_folder(
+        directory, "run", result.scenario, result.reference.name, texts, lambda tmp: result.plot(tmp / PLOTS)
+    )
+
+
+def _write_folder(
+    directory: str | Path,
+    kind: str,
+    scenario: dict[str, Any] | None,
+    default_name: str,
+    texts: dict[str, str],
+    others: Callable[[Path], None],
+) -> Path:
+    """One results folder (`cnpc.folders.write_atomically`): ``texts`` by file name, the resolved scenario
+    as ``scenario.toml`` when there is one, an empty ``plots/``, then what ``others(folder)`` writes
+    (the figures, the weights).
+
+    Every text is serialised before the call, so a result that cannot be
+    written (a non-finite figure) is refused before anything is.
+    """
+    scenario_text = tomli_w.dumps(scenario) if scenario is not None else None
 
     def fill(tmp: Path) -> None:
-        (tmp / METRICS).write_text(metrics)
-        (tmp / TRAJECTORY).write_text(trajectory_csv(result))
-        if scenario is not None:
-            (tmp / SCENARIO).write_text(scenario)
-        result.plot(tmp / PLOTS)
+        for name, text in texts.items():
+            (tmp / name).write_text(text)
+        if scenario_text is not None:
+            (tmp / SCENARIO).write_text(scenario_text)
+        (tmp / PLOTS).mkdir()
+        others(tmp)
 
-    name = str(result.scenario.get("name", result.reference.name)) if result.scenario else result.reference.name
-    return write_atomically(target, fill, "run", identity(name, scenario))
+    name = str(scenario.get("name", default_name)) if scenario else default_name
+    return write_atomically(directory, fill, kind, identity(name, scenario_text))
 
 
 def _read_text(path: Path) -> str:
@@ -244,16 +264,10 @@ def save_identification(
     from cnpc.plots import plot_identifier, plot_learning_curves
 
     window = int(report.test["window"])
-    summary = strict_json(report.summary())
-    scenario_text = tomli_w.dumps(scenario) if scenario is not None else None
 
-    def fill(tmp: Path) -> None:
+    def others(tmp: Path) -> None:
         ident.save(tmp / IDENTIFIER)
-        (tmp / IDENTIFY).write_text(summary)
-        if scenario_text is not None:
-            (tmp / SCENARIO).write_text(scenario_text)
         plots = tmp / PLOTS
-        plots.mkdir()
         plot_learning_curves(report).figure.savefig(plots / "learning_curves.png", dpi=110)
         for name, patterns in data.items():
             one_step, windows, _ = predictions(ident.form, ident.sample_time, ident.model, patterns, window)
@@ -264,8 +278,8 @@ def save_identification(
             )  # fmt: skip
             fig.savefig(plots / f"identifier_{name}.png", dpi=110)
 
-    name = str(scenario.get("name", "identifier")) if scenario else "identifier"
-    return write_atomically(directory, fill, "identify", identity(name, scenario_text))
+    summary = {IDENTIFY: strict_json(report.summary())}
+    return _write_folder(directory, "identify", scenario, "identifier", summary, others)
 
 
 def plan_summary(plan: PlanResult) -> dict[str, Any]:
@@ -287,15 +301,7 @@ def save_plan(
     """Write ``plan.json``, the resolved scenario and ``plots/plan.png`` of a plan (``cnpc plan``)."""
     from cnpc.plots import plot_plan
 
-    summary = strict_json(plan_summary(plan))
-    scenario_text = tomli_w.dumps(scenario) if scenario is not None else None
-
-    def fill(tmp: Path) -> None:
-        (tmp / PLAN).write_text(summary)
-        if scenario_text is not None:
-            (tmp / SCENARIO).write_text(scenario_text)
-        (tmp / PLOTS).mkdir()
+    def others(tmp: Path) -> None:
         plot_plan(plan, obstacles).figure.savefig(tmp / PLOTS / "plan.png", dpi=110)
 
-    name = str(scenario.get("name", "plan")) if scenario else "plan"
-    return write_atomically(directory, fill, "plan", identity(name, scenario_text))
+    return _write_folder(directory, "plan", scenario, "plan", {PLAN: strict_json(plan_summary(plan))}, others)
