@@ -12,8 +12,7 @@ with the key that holds it, and nothing is written.
 from __future__ import annotations
 
 import json
-import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -23,7 +22,7 @@ from pydantic import BaseModel, ConfigDict, ValidationError
 
 from cnpc.errors import OutputError
 from cnpc.folders import MAX_READ_BYTES, identity, write_atomically
-from cnpc.settings import first_problem
+from cnpc.settings import first_problem, non_finite_key
 
 if TYPE_CHECKING:
     from cnpc.cognition.planner import PlanResult
@@ -88,24 +87,10 @@ def wheel_speed_columns(table: np.ndarray) -> np.ndarray:
 
 def strict_json(data: Any) -> str:
     """``data`` as strict JSON text (no NaN or infinity), or `OutputError` naming the first bad key."""
-    bad = _non_finite(data)
+    bad = non_finite_key(data)
     if bad is not None:
         raise OutputError(f"the results are not finite ({bad or 'value'} = {_at(data, bad)}); nothing was written")
     return json.dumps(data, indent=2, allow_nan=False) + "\n"
-
-
-def _non_finite(data: Any, path: str = "") -> str | None:
-    if isinstance(data, dict):
-        items: Iterator[tuple[str, Any]] = ((str(k), v) for k, v in data.items())
-    elif isinstance(data, (list, tuple)):
-        items = ((str(i), v) for i, v in enumerate(data))
-    else:
-        return path if isinstance(data, float) and not math.isfinite(data) else None
-    for key, value in items:
-        found = _non_finite(value, f"{path}.{key}" if path else key)
-        if found is not None:
-            return found
-    return None
 
 
 def _at(data: Any, path: str) -> Any:

@@ -9,7 +9,9 @@ validation so that fixed-length fields such as poses can be typed as tuples.
 
 from __future__ import annotations
 
+import math
 import re
+from collections.abc import Iterator
 from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -133,4 +135,19 @@ def shape_problem(data: Any, max_depth: int, max_items: int) -> str | None:
         if items > max_items:
             return f"{path or 'scenario'}: more than {max_items} values"
         stack.extend((child, depth + 1, where) for child, where in children)
+    return None
+
+
+def non_finite_key(data: Any, path: str = "") -> str | None:
+    """The dotted key of the first NaN or infinity in nested dicts and lists (``""`` for ``data`` itself), or None."""
+    if isinstance(data, dict):
+        items: Iterator[tuple[str, Any]] = ((str(k), v) for k, v in data.items())
+    elif isinstance(data, (list, tuple)):
+        items = ((str(i), v) for i, v in enumerate(data))
+    else:
+        return path if isinstance(data, float) and not math.isfinite(data) else None
+    for key, value in items:
+        found = non_finite_key(value, f"{path}.{key}" if path else key)
+        if found is not None:
+            return found
     return None

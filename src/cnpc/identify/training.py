@@ -23,6 +23,7 @@ from cnpc.identify.settings import IdentifierSettings
 from cnpc.identify.validate import evaluate
 from cnpc.nn.excitation import excite
 from cnpc.robot import Plant
+from cnpc.settings import non_finite_key
 
 DIVERGED_MSE = 1e6
 """m² + rad²: an identifier whose MSE exceeds this (errors of a kilometre) has diverged."""
@@ -60,12 +61,6 @@ def _last(curve: np.ndarray) -> float | None:
     """The last finite value of a learning curve (a non-finite epoch of the parallel stage was undone)."""
     finite = curve[np.isfinite(curve)]
     return float(finite[-1]) if finite.size else None
-
-
-def _finite(value: Any) -> bool:
-    if isinstance(value, dict):
-        return all(_finite(v) for v in value.values())
-    return not isinstance(value, float) or bool(np.isfinite(value))
 
 
 def train(
@@ -114,7 +109,8 @@ def train(
         )
     report_train = evaluate(form, ts, model, train_data, settings.window)
     report_test = evaluate(form, ts, model, test_data, settings.window)
-    if not (_finite(report_train) and _finite(report_test)) or not report_train["mse_one_step"] < DIVERGED_MSE:
+    overflowed = non_finite_key({"train": report_train, "test": report_test}) is not None
+    if overflowed or not report_train["mse_one_step"] < DIVERGED_MSE:
         raise IdentifierError("identifier training diverged (its predictions overflow): lower the learning rates")
     wall = time.perf_counter() - start
     report = TrainingReport(series_curve, parallel_curve, report_train, report_test, wall)
