@@ -49,6 +49,8 @@ REPRODUCERS = [
     (["--set", "simulation.substeps=4611686018427387904"], "simulation.substeps"),
     (["--set", "simulation.samples=1000000"], "simulation.samples"),
     (["--set", "simulation.samples=100000", "--set", "simulation.substeps=1000"], "samples × substeps"),
+    (["--set", "trajectory.kind=waypoints", "--set", "trajectory.points=[[0,0],[1000,0]]",
+      "--set", "trajectory.speed=0.05", "--set", "simulation.substeps=1000"], "samples × substeps is 40001000"),
     (["--set", "simulation.initial_pose=[1e200, 0, 0]"], "simulation.initial_pose.0"),
     (["--set", "obstacles=[{center=[0, 0], size=[1e300, 1]}]"], "obstacles.0.size.0"),
     (["--set", 'name="a\\u0000b"'], "name:"),

@@ -119,16 +119,6 @@ class Scenario(Settings):
             )
         return name
 
-    @model_validator(mode="after")
-    def _work_is_bounded(self) -> Scenario:
-        samples = self.samples
-        if samples is not None and samples * self.simulation.substeps > MAX_INTEGRATION_STEPS:
-            raise ValueError(
-                f"simulation: samples × substeps is {samples * self.simulation.substeps}, "
-                f"more than {MAX_INTEGRATION_STEPS}"
-            )
-        return self
-
     @property
     def samples(self) -> int | None:
         """K from ``samples`` or ``duration``; None for the trajectory's own default."""
@@ -308,13 +298,16 @@ def load_scenario(source: str | Path | dict[str, Any] | None = None, overrides: 
     _refuse_shape(data, where)
     try:
         scenario = Scenario.model_validate(data)
-        scenario.reference()  # a reference that cannot be built is a bad scenario
+        samples = scenario.reference().samples  # a reference that cannot be built is a bad scenario
     except ValidationError as exc:
         raise ScenarioError(where + first_problem(exc, _TAGS)) from None
     except ScenarioError:
         raise
     except (ValueError, OverflowError) as exc:  # TrajectoryError and friends
         raise ScenarioError(f"{where}trajectory: {exc}") from None
+    work = samples * scenario.simulation.substeps  # on the built reference, so a default length counts too
+    if work > MAX_INTEGRATION_STEPS:
+        raise ScenarioError(f"{where}simulation: samples × substeps is {work}, more than {MAX_INTEGRATION_STEPS}")
     return scenario
 
 
