@@ -18,11 +18,11 @@ from typing import Any
 import numpy as np
 
 from cnpc.cognition.planner import PlanResult, plan
-from cnpc.control.registry import build_controller
+from cnpc.control.registry import build_controller, needs_identifier
 from cnpc.errors import CnpcError
 from cnpc.hardware.boebot import Export, ExportError, write_export
 from cnpc.hardware.servo import ServoCurve
-from cnpc.identify import Identifier, Patterns, TrainingReport, train
+from cnpc.identify import Identifier, Patterns, TrainingReport, cache_path, load_or_train, train
 from cnpc.output import SCENARIO, read_trajectory, wheel_speed_columns
 from cnpc.record import RunResult
 from cnpc.robot import Plant
@@ -60,8 +60,14 @@ def run(
     scenario: Scenario | str | Path | dict[str, Any] | None = None,
     *,
     progress: Callable[[int], None] | None = None,
+    on_training: Callable[[], None] | None = None,
+    cache_dir: Path | None = None,
 ) -> RunResult:
     """Run one scenario and return its record.
+
+    A predictive controller (chapter 5) on the identifier gets it from the
+    cache (`cnpc.identify.load_or_train`), trained on the first run of these
+    robot and identifier settings.
 
     Parameters
     ----------
@@ -70,6 +76,10 @@ def run(
         thesis's lemniscate case).
     progress : callable, optional
         Called with the number of samples done.
+    on_training : callable, optional
+        Called before the identifier is trained (a cache miss), so a user can be told.
+    cache_dir : Path, optional
+        The identifier cache (default `cnpc.identify.default_cache_dir`).
 
     Returns
     -------
@@ -85,8 +95,17 @@ def run(
     scenario = _scenario(scenario)
     planned = plan_scenario(scenario)  # before the loop, which only sees the (re-planned) reference
     plant = build_plant(scenario)
+    identifier = None
+    if needs_identifier(scenario.controller):
+        if on_training is not None and not cache_path(plant, scenario.identifier, scenario.simulation.seed).exists():
+            on_training()
+        identifier = load_or_train(plant, scenario.identifier, scenario.simulation.seed, cache_dir=cache_dir)
     controller = build_controller(
-        scenario.controller, scenario.robot, scenario.simulation.sample_time, scenario.simulation.disturbance
+        scenario.controller,
+        scenario.robot,
+        scenario.simulation.sample_time,
+        scenario.simulation.disturbance,
+        identifier,
     )
     result = simulate(
         plant,

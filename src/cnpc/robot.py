@@ -154,13 +154,13 @@ def body_torques(torques: np.ndarray, robot: RobotParams) -> np.ndarray:
     return np.stack([(t[..., 0] + t[..., 1]) / r, half_l / r * (t[..., 0] - t[..., 1])], axis=-1)
 
 
-def wheel_torques(body: np.ndarray, robot: RobotParams) -> np.ndarray:
-    """Wheel torques ``[τ_R, τ_L]`` from ``[τ_I, τ_a]``; the inverse of `body_torques`."""
-    b = np.asarray(body, dtype=float)
+def wheel_torques(body: np.ndarray, robot: RobotParams, xp: Any = np) -> np.ndarray:
+    """Wheel torques ``[τ_R, τ_L]`` from ``[τ_I, τ_a]``; the inverse of `body_torques` (NumPy or ``xp``)."""
+    b = xp.asarray(body, dtype=float)
     r, half_l = robot.wheel_radius, 0.5 * robot.wheel_base
     common = 0.5 * r * b[..., 0]
     differential = 0.5 * r / half_l * b[..., 1]
-    return np.stack([common + differential, common - differential], axis=-1)
+    return xp.stack([common + differential, common - differential], axis=-1)
 
 
 def state_derivative(

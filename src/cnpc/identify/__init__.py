@@ -17,7 +17,7 @@ The form of the network (``"body"`` or ``"thesis"``, `cnpc.nn.posture.FORMS`)
 is one object chosen once from the settings and handed to every stage.
 """
 
-from cnpc.identify.cache import cache_key, default_cache_dir, load_or_train
+from cnpc.identify.cache import cache_key, cache_path, default_cache_dir, load_or_train
 from cnpc.identify.model import FILE_VERSION, Identifier, IdentifierError, initial_model
 from cnpc.identify.online import OnlineLearner, online_step
 from cnpc.identify.patterns import Patterns, pose_mse
@@ -37,6 +37,7 @@ __all__ = [
     "SizeSelection",
     "TrainingReport",
     "cache_key",
+    "cache_path",
     "default_cache_dir",
     "evaluate",
     "initial_model",

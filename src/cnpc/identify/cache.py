@@ -36,6 +36,11 @@ def default_cache_dir() -> Path:
     return base / "cnpc"
 
 
+def cache_path(plant: Plant, settings: IdentifierSettings, seed: int, cache_dir: Path | None = None) -> Path:
+    """Where the identifier for these settings is (or will be) cached."""
+    return (cache_dir or default_cache_dir()) / "identifiers" / f"{cache_key(plant, settings, seed)}.npz"
+
+
 def load_or_train(
     plant: Plant,
     settings: IdentifierSettings,
@@ -47,8 +52,7 @@ def load_or_train(
 
     A corrupt cache entry is an error naming the file, never silently retrained over.
     """
-    folder = (cache_dir or default_cache_dir()) / "identifiers"
-    path = folder / f"{cache_key(plant, settings, seed)}.npz"
+    path = cache_path(plant, settings, seed, cache_dir)
     if path.exists():
         return Identifier.load(path, plant.robot, plant.sample_time)
     ident, _, _ = train(plant, settings, seed, progress)

@@ -1,0 +1,279 @@
+"""The three adaptive neural predictive controllers (chapter 5): settings and controller objects.
+
+``kind = "neural"``, ``"pid"`` and ``"inverse-dynamics"`` (§5.3.2.1–3) share
+`PredictiveSettings` and `PredictiveController`; each adds its
+methodology's own settings.  The controller object holds settings only: its
+memory is the `cnpc.control.predictive.State` pytree that `reset` returns
+and `step` passes through the jit-compiled pure step.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import Field
+
+from cnpc._jax import jnp
+from cnpc.control import feedforward as ffw
+from cnpc.control import methods, predictive
+from cnpc.control.predictor import make_predictor
+from cnpc.identify.model import Identifier
+from cnpc.robot import RobotParams
+from cnpc.settings import Settings
+from cnpc.trajectory import Reference
+
+THESIS_Q = {"lemniscate": 0.01, "circle": 0.025, "square": 0.02}
+"""The thesis's Q of (5.37) per case (§5.4); R = 1."""
+
+
+class PredictiveSettings(Settings):
+    """Settings every predictive methodology shares (``[controller]``).
+
+    Attributes
+    ----------
+    horizon : int
+        N, samples whose feedback is optimised (5; 1 to 10).
+    coast : int
+        Samples predicted after the horizon with the reference torques alone
+        and weighted like the others (1; 0 to 5; ``cost = "scaled"`` only).
+    predictor : {"identifier", "model"}
+        The learned identifier (default) or the nominal plant equations
+        without the disturbance, the perfect-predictor reference.
+    optimiser : {"lm", "thesis"}
+        Projected Levenberg–Marquardt (default) or the thesis's fixed-step rule.
+    cost : {"scaled", "thesis"}
+        J in scaled units (default; DESIGN.md decision 11) or (5.37) as written.
+    gradient : {"exact", "thesis"}
+        Autodiff through the whole rollout, or the thesis's one-step blocks (5.71–5.86).
+    iterations : int
+        Optimiser iterations a sample (8; 1 to 100).
+    q, r : float, optional
+        Weights of the pose and the feedback-torque terms.  Defaults: scaled
+        cost Q = 1, R = 1; thesis cost Q = 0.01 (the lemniscate's; the
+        thesis uses 0.025 on the circle, 0.02 on the square), R = 1.
+    speed_weight : float
+        Q_v, the weight of the mean-speed term of the scaled cost (0.1).
+    rate : float
+        η of the thesis's rule (0.1).
+    online_rate : float
+        On-line learning rate of the identifier (0.005; 0 freezes it).
+    position_scale, angle_scale : float
+        ℓ (m) and α (rad) of the scaled cost (0.05, 0.1).
+    feedforward : FeedforwardSettings
+    """
+
+    horizon: int = Field(5, ge=1, le=10)
+    coast: int = Field(1, ge=0, le=5)
+    predictor: Literal["identifier", "model"] = "identifier"
+    optimiser: Literal["lm", "thesis"] = "lm"
+    cost: Literal["scaled", "thesis"] = "scaled"
+    gradient: Literal["exact", "thesis"] = "exact"
+    iterations: int = Field(8, ge=1, le=100)
+    q: float | None = Field(None, ge=0, le=1e6)
+    r: float | None = Field(None, ge=0, le=1e6)
+    speed_weight: float = Field(0.1, ge=0, le=1e6)
+    rate: float = Field(0.1, gt=0, le=1e3)
+    online_rate: float = Field(0.005, ge=0, le=1)
+    position_scale: float = Field(0.05, gt=0, le=100)
+    angle_scale: float = Field(0.1, gt=0, le=10)
+    feedforward: ffw.FeedforwardSettings = Field(default_factory=ffw.FeedforwardSettings)
+
+    @property
+    def scaled(self) -> bool:
+        """Whether the cost is the scaled one."""
+        return self.cost == "scaled"
+
+    @property
+    def weights(self) -> tuple[float, float]:
+        """(Q, R) in force."""
+        q = self.q if self.q is not None else (1.0 if self.scaled else THESIS_Q["lemniscate"])
+        r = self.r if self.r is not None else 1.0
+        return q, r
+
+
+class NeuralSettings(PredictiveSettings):
+    """Neural predictive feedback (§5.3.2.1): the feedback torque sequence is optimised."""
+
+    kind: Literal["neural"] = "neural"
+
+
+class PidSettings(PredictiveSettings):
+    """Self-tuning nonlinear PID neural feedback (§5.3.2.2).
+
+    Attributes
+    ----------
+    initial_gains : tuple of float
+        Kp, Ki, Kd at the start, the same for x, y and θ (1, 0.1, 0.2, §5.4).
+    gain_limit : float
+        Every gain stays within ±gain_limit (100).
+    """
+
+    kind: Literal["pid"] = "pid"
+    smoothing: float = Field(1.0, ge=0, le=1e6)
+    error_scale: tuple[float, ...] = Field((1.0, 1.0, 1.0), min_length=3, max_length=3)
+    initial_gains: tuple[float, ...] = Field((1.0, 0.1, 0.2), min_length=3, max_length=3)
+    gain_limit: float = Field(100.0, gt=0, le=1e6)
+
+
+class InverseDynamicsSettings(PredictiveSettings):
+    """Nonlinear inverse-dynamic feedback (§5.3.2.3).
+
+    Attributes
+    ----------
+    gains : {"fixed", "placement"}
+        k* as given (``kx``, ``ky``, ``ktheta``; default), or by pole
+        placement (5.225–5.232) with the gain schedule (5.235) at the
+        reference's median speed, from ``xi``, ``wn`` and ``sigma``.
+    kx, ky, ktheta : float
+        k* (1/s, 1/m², 1/m); the defaults are the Kanayama comparator's tuned gains.
+    xi, wn, sigma : float
+        Damping, natural frequency (rad/s) and schedule gain of the placement.
+    gain_range : tuple of float
+        The corrected gains k* + Δk stay within [gain_range[0] k*, gain_range[1] k*],
+        the upper end lowered until the sampled linearised loop is stable
+        (`cnpc.control.methods.loop_radius` < 1; DESIGN.md decision 12).
+    """
+
+    kind: Literal["inverse-dynamics"] = "inverse-dynamics"
+    smoothing: float = Field(1.0, ge=0, le=1e6)
+    gains: Literal["fixed", "placement"] = "fixed"
+    kx: float = Field(1.5, gt=0, le=1e4)
+    ky: float = Field(25.0, gt=0, le=1e4)
+    ktheta: float = Field(8.0, gt=0, le=1e4)
+    xi: float = Field(0.7, gt=0, lt=1)
+    wn: float = Field(2.0, gt=0, le=1e3)
+    sigma: float = Field(100.0, gt=0, le=1e6)
+    gain_range: tuple[float, ...] = Field((0.25, 2.0), min_length=2, max_length=2)
+
+
+def _method(settings: PredictiveSettings, robot: RobotParams, ts: float, reference: Reference) -> Any:
+    scale = (settings.position_scale, settings.position_scale, settings.angle_scale)
+    if isinstance(settings, PidSettings):
+        return methods.Pid(robot.max_torque, tuple(settings.error_scale), tuple(settings.initial_gains), settings.gain_limit)
+    if isinstance(settings, InverseDynamicsSettings):
+        v_r = float(np.median(np.abs(reference.v)))
+        w_r = float(np.median(np.abs(reference.w)))
+        if settings.gains == "placement":
+            k = methods.pole_placement(settings.xi, settings.wn, ts, v_r, settings.sigma)
+        else:
+            k = (settings.kx, settings.ky, settings.ktheta)
+        lo, hi = settings.gain_range
+        while hi > 1.0 and methods.loop_radius(tuple(hi * g for g in k), v_r, w_r, ts) >= 1.0:
+            hi = 0.9 * hi
+        return methods.InverseDynamics(robot, ts, k, tuple(lo * g for g in k), tuple(max(hi, 1.0) * g for g in k))
+    return methods.Neural(settings.horizon, robot.max_torque)
+
+
+class PredictiveController:
+    """A predictive methodology on the identifier (or the model); see `cnpc.control.predictive`.
+
+    Parameters
+    ----------
+    settings : NeuralSettings, PidSettings or InverseDynamicsSettings
+    robot : RobotParams
+    sample_time : float
+        Ts, s.
+    identifier : Identifier, optional
+        Needed unless ``settings.predictor == "model"``.
+    """
+
+    needs_identifier = True
+
+    def __init__(
+        self, settings: PredictiveSettings, robot: RobotParams, sample_time: float, identifier: Identifier | None = None
+    ) -> None:
+        self.settings = settings
+        self.robot = robot
+        self.sample_time = sample_time
+        self.identifier = identifier if settings.predictor == "identifier" else None
+        self.name = settings.kind
+        self.feedforward_report: dict[str, float] = {}
+
+    def config(self, reference: Reference) -> predictive.Config:
+        """The static configuration of the compiled step for ``reference``."""
+        s = self.settings
+        predictor, _ = make_predictor(s.predictor, self.identifier, self.robot, self.sample_time)
+        q, r = s.weights
+        envelope = math.inf
+        if self.identifier is not None:
+            envelope = float(self.identifier.meta.get("envelope", {}).get("max_speed", math.inf))
+        return predictive.Config(
+            method=_method(s, self.robot, self.sample_time, reference),
+            predictor=predictor,
+            horizon=s.horizon,
+            coast=s.coast if s.scaled else 0,
+            q=q,
+            r=r,
+            speed_weight=s.speed_weight if s.scaled else 0.0,
+            smoothing=getattr(s, "smoothing", 0.0),
+            scaled=s.scaled,
+            exact=s.gradient == "exact",
+            optimiser=s.optimiser,
+            iterations=s.iterations,
+            rate=s.rate,
+            online_rate=s.online_rate if s.predictor == "identifier" else 0.0,
+            ff_online_rate=s.feedforward.online_rate,
+            max_torque=self.robot.max_torque,
+            robot=self.robot,
+            ts=self.sample_time,
+            error_scale=(s.position_scale, s.position_scale, s.angle_scale),
+            speed_scale=(s.position_scale, 2 * s.angle_scale),
+            envelope=envelope,
+        )
+
+    def reset(self, reference: Reference, initial_pose: np.ndarray) -> dict[str, Any]:
+        """Train the feedforward network on ``reference`` and return the initial state (and what steps need)."""
+        cfg = self.config(reference)
+        predictor, pparams = make_predictor(self.settings.predictor, self.identifier, self.robot, self.sample_time)
+        ff, self.feedforward_report = ffw.train_feedforward(
+            predictor,
+            pparams,
+            reference.pose,
+            reference.v,
+            reference.w,
+            self.robot,
+            self.sample_time,
+            np.asarray(cfg.error_scale),
+            self.settings.feedforward,
+            reference.corners,
+        )
+        q0 = jnp.asarray(initial_pose, dtype=jnp.float64)
+        state = predictive.State(
+            pparams=pparams,
+            recurrent=predictor.init_state(pparams),
+            q_prev2=q0,
+            q_prev=q0,
+            tau_prev2=jnp.zeros(2),
+            tau_prev=jnp.zeros(2),
+            ff=ff,
+            ff_prev=jnp.zeros(2),
+            p=jnp.asarray(cfg.method.initial()),
+            e_prev=jnp.zeros(3),
+        )
+        track = predictive.pad_track(reference, self.robot, cfg.horizon + cfg.coast + 2)
+        return {"state": state, "track": track, "step": predictive.compiled_step(cfg), "cfg": cfg}
+
+    def step(self, state: dict[str, Any], pose: np.ndarray, k: int) -> tuple[dict[str, Any], np.ndarray, dict]:
+        """Torques for sample k from the measured pose q(k)."""
+        new, tau, raw = state["step"](state["state"], jnp.asarray(pose, dtype=jnp.float64), k, state["track"])
+        info = self.flatten(state["cfg"], raw)
+        return {**state, "state": new}, np.asarray(tau), info
+
+    def flatten(self, cfg: predictive.Config, raw: dict) -> dict[str, float]:
+        """The step's info as flat floats: cost, predicted poses, the methodology's tuned parameters."""
+        info = {key: float(raw[key]) for key in ("cost", "cost_start", "steps_kept", "outside_envelope")}
+        info["tau_ref_right"], info["tau_ref_left"] = float(raw["tau_ref_right"]), float(raw["tau_ref_left"])
+        predicted = np.asarray(raw["predicted"])
+        info["predicted_x"], info["predicted_y"], info["predicted_theta"] = (float(v) for v in predicted[-1])
+        p = np.asarray(raw["params"])
+        if isinstance(cfg.method, methods.Pid):
+            for row, axis in enumerate("x y theta".split()):
+                for col, term in enumerate("p i d".split()):
+                    info[f"k{term}_{axis}"] = float(p[3 * row + col])
+        elif isinstance(cfg.method, methods.InverseDynamics):
+            gains = np.asarray(cfg.method.gains) + p
+            info["k_x"], info["k_y"], info["k_theta"] = (float(g) for g in gains)
+            info["dk_x"], info["dk_y"], info["dk_theta"] = (float(g) for g in p)
+        return info

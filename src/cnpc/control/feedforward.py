@@ -1,0 +1,288 @@
+"""The feedforward neural controller: the reference torques τ_ref (§5.3.1, 5.1–5.28).
+
+Equations
+---------
+An MLP ``ni``-``hidden``-2 (`cnpc.nn.mlp`, 8-16-2 in the thesis) maps
+
+    Z(k) = [q_r(k+1), q_r(k), τ_ref(k−1)]          (DESIGN.md decision 3)
+
+normalised (poses by the reference's mean and spread, torques by
+max_torque) to ``τ_ref(k) = [τ_ref1, τ_ref2]`` (right, left), N m.  Its own
+previous output is fed back, so over a horizon the reference torques are a
+short recursion (`sequence`).
+
+Training (the indirect method, 5.6–5.28) is off-line on the scenario's
+reference, through the predictor: the network's torques, applied to the
+predictor from the reference's own history, should land the predictor on the
+reference's next pose::
+
+    E = ½ Σ_k ‖(q_m(k+1) − q_r(k+1)) / s‖²,
+    q_m(k+1) = predictor(q_r(k−1), q_r(k), τ_ref(k−1), τ_ref(k))
+
+with ``s = (position_scale, position_scale, angle_scale)``.  It starts from
+the reference's inverse-dynamics torques ``B⁻¹ M [Δv_r, Δw_r]/Ts``
+(3.48, 3.62, 3.63), fitted first (stage 1, through its own fed-back
+recursion: a fit with the true previous torques as inputs leaves the
+recursion free to run away, measured on the square: E = 6·10⁴ against 0.1
+of the fit), and is then
+refined on E (stage 2); both stages are Levenberg–Marquardt on the weights
+(the thesis uses the delta rule; LM reaches its minimum in tens of
+iterations instead of thousands of epochs).  On-line (5.25–5.28), one
+gradient step on the current sample's term of E follows every sample, with
+rate ``online_rate``.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import Any, NamedTuple
+
+import numpy as np
+from pydantic import Field
+
+from jax.flatten_util import ravel_pytree
+
+from cnpc._jax import jax, jnp
+from cnpc.control.base import speed_estimate
+from cnpc.control.optimiser import levenberg_marquardt
+from cnpc.nn.mlp import MlpParams, init_mlp, mlp
+from cnpc.robot import RobotParams, wheel_torques
+from cnpc.settings import Settings
+
+N_INPUTS = 8
+
+
+class FeedforwardSettings(Settings):
+    """The feedforward network (``[controller.feedforward]`` of the predictive kinds).
+
+    Attributes
+    ----------
+    hidden : int
+        Hidden units (16, the thesis's 8-16-2), 1 to 64.
+    fit_iterations : int
+        LM iterations of stage 1, the fit to the reference's inverse dynamics (60).
+    indirect_iterations : int
+        LM iterations of stage 2, the indirect training through the predictor (20; 0 skips it).
+    online_rate : float
+        η of the on-line step (5.25–5.28), one normalised step a sample, in
+        [0, 2) (0.1; 0 freezes the network; see `online_update`).
+    seed : int
+        Seed of the initial weights.
+    """
+
+    hidden: int = Field(16, ge=1, le=64)
+    fit_iterations: int = Field(60, ge=1, le=10_000)
+    indirect_iterations: int = Field(20, ge=0, le=10_000)
+    online_rate: float = Field(0.01, ge=0, lt=2)
+    seed: int = Field(0, ge=0, le=2**31 - 2)
+
+
+class Feedforward(NamedTuple):
+    """The network and its fixed input normalisation (a pytree)."""
+
+    params: MlpParams
+    in_mean: jnp.ndarray  # (8,)
+    in_std: jnp.ndarray  # (8,)
+
+
+def inputs(ff: Feedforward, q_next: Any, q: Any, tau_prev: Any) -> jnp.ndarray:
+    """Z(k) normalised, ``(8,)``."""
+    return (jnp.concatenate([q_next, q, tau_prev]) - ff.in_mean) / ff.in_std
+
+
+def torques(ff: Feedforward, q_next: Any, q: Any, tau_prev: Any) -> jnp.ndarray:
+    """τ_ref(k) ``(2,)``, N m, saturated at max_torque (so the fed-back recursion stays bounded)."""
+    tmax = ff.in_std[-1]
+    return jnp.clip(mlp(ff.params, inputs(ff, q_next, q, tau_prev)), -tmax, tmax)
+
+
+def sequence(ff: Feedforward, poses: jnp.ndarray, tau_prev: jnp.ndarray) -> jnp.ndarray:
+    """τ_ref(k … k+n−1) ``(n, 2)`` from the reference poses q_r(k … k+n) ``(n+1, 3)``, fed back."""
+
+    def body(prev, i):
+        tau = torques(ff, poses[i + 1], poses[i], prev)
+        return tau, tau
+
+    _, taus = jax.lax.scan(body, tau_prev, jnp.arange(poses.shape[0] - 1))
+    return taus
+
+
+def inverse_dynamics_torques(v: np.ndarray, w: np.ndarray, robot: RobotParams, ts: float) -> np.ndarray:
+    """Wheel torques that take the reference's speeds from sample k to k+1: ``(K, 2)``, clipped to max_torque."""
+    dv = np.diff(v, append=v[-1]) / ts
+    dw = np.diff(w, append=w[-1]) / ts
+    tau = wheel_torques(np.stack([robot.mass * dv, robot.inertia * dw], axis=-1), robot)
+    return np.clip(tau, -robot.max_torque, robot.max_torque)
+
+
+def normalisation(pose: np.ndarray, max_torque: float) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and spread of Z over the reference (poses ``(K, 3)``); torques scaled by max_torque."""
+    mean, std = pose.mean(axis=0), pose.std(axis=0)
+    std = np.where(std > 1e-9, std, 1.0)
+    return np.concatenate([mean, mean, [0.0, 0.0]]), np.concatenate([std, std, [max_torque, max_torque]])
+
+
+def sample_residual(predictor, pparams, s, ff: Feedforward, qr_prev, qr, qr_next, tau_prev, tau_id, scale, robot, ts):
+    """Sample k's term of E: pose residual ``(3,)`` and speed residual ``(2,)`` stacked, and the next recurrent state.
+
+    The network's torque τ_ref(k) (from its previous output ``tau_prev``) is
+    applied to the predictor from the reference's history; the pose it
+    predicts is compared with q_r(k+1) over ``scale``, and the speeds that
+    pose and torque imply at k+1 (`cnpc.control.base.speed_estimate`) with
+    those the reference's own poses and inverse-dynamics torque ``tau_id``
+    imply (the reference's speeds where it is smooth, speeds a robot can
+    reach where it is not), over ``(scale[0], 2 scale[2])`` per second.
+    Poses at the samples alone cannot see torques that alternate from sample
+    to sample with the right mean speed over each (measured on the circle
+    without the speed term: an RMS of v − v_r of 0.066 m/s against 0.012
+    before stage 2).
+    """
+    tau = torques(ff, qr_next, qr, tau_prev)
+    q_next, s = predictor.one_step(pparams, s, qr_prev, qr, tau_prev, tau)
+    speeds = speed_estimate(qr, q_next, tau, robot, ts, jnp)
+    wanted = speed_estimate(qr, qr_next, tau_id, robot, ts, jnp)
+    speed_scale = jnp.stack([scale[0], 2.0 * scale[2]])
+    return jnp.concatenate([(q_next - qr_next) / scale, (speeds - wanted) / speed_scale]), s, tau
+
+
+def indirect_residuals(
+    predictor, pparams, ff: Feedforward, track: tuple, scale: jnp.ndarray, robot: RobotParams, ts: float
+) -> jnp.ndarray:
+    """E's residuals along the reference (`sample_residual` at every sample), ``(5 (K − 1),)``.
+
+    ``track = (pose (K, 3), tau_id (K, 2), weight (K,))``; the network's
+    torques are its own recursion.  ``weight[k]`` is 0 for a sample whose
+    next pose no robot can reach (the heading jumps at a polyline's corner,
+    `Reference.corners`), 1 elsewhere: an unreachable target would bend the
+    whole network toward it.
+    """
+    pose, targets, weight = track
+    q_prev = jnp.vstack([pose[:1], pose[:-2]])
+
+    def body(carry, k):
+        s, tau_prev = carry
+        res, s, tau = sample_residual(
+            predictor, pparams, s, ff, q_prev[k], pose[k], pose[k + 1], tau_prev, targets[k], scale, robot, ts
+        )
+        return (s, tau), weight[k] * res
+
+    init = (predictor.init_state(pparams), jnp.zeros(2))
+    _, res = jax.lax.scan(body, init, jnp.arange(pose.shape[0] - 1))
+    return res.ravel()
+
+
+def corner_weights(samples: int, corners: tuple[int, ...]) -> np.ndarray:
+    """``(K,)``: 0 at the samples that end at or leave from a heading jump, 1 elsewhere."""
+    weight = np.ones(samples)
+    for corner in corners:
+        weight[max(corner - 1, 0) : corner + 1] = 0.0
+    return weight
+
+
+@partial(jax.jit, static_argnums=(0, 7, 8, 9, 10))
+def _train(predictor, pparams, ff0, pose, targets, weight, scale, fit_iterations, indirect_iterations, robot, ts):
+    leaves, tree = jax.tree.flatten(ff0.params)
+    sizes = [leaf.size for leaf in leaves]
+    shapes = [leaf.shape for leaf in leaves]
+
+    def unflat(flat):
+        parts = jnp.split(flat, np.cumsum(sizes)[:-1])
+        return ff0._replace(params=jax.tree.unflatten(tree, [p.reshape(s) for p, s in zip(parts, shapes)]))
+
+    tmax = ff0.in_std[-1]
+
+    def fit(flat):
+        return ((sequence(unflat(flat), pose, jnp.zeros(2)) - targets[:-1]) / tmax).ravel()
+
+    def indirect(flat):
+        return indirect_residuals(predictor, pparams, unflat(flat), (pose, targets, weight), scale, robot, ts)
+
+    flat0 = jnp.concatenate([leaf.ravel() for leaf in leaves])
+    big = jnp.full_like(flat0, 1e3)
+    stage1 = levenberg_marquardt(fit, flat0, -big, big, fit_iterations)
+    start = indirect(stage1.p)
+    stage2 = levenberg_marquardt(indirect, stage1.p, -big, big, max(indirect_iterations, 1))
+    flat = stage2.p if indirect_iterations > 0 else stage1.p
+    return unflat(flat), stage1.cost, 0.5 * start @ start, 0.5 * jnp.sum(indirect(flat) ** 2)
+
+
+def train_feedforward(
+    predictor: Any,
+    pparams: Any,
+    pose: np.ndarray,
+    v: np.ndarray,
+    w: np.ndarray,
+    robot: RobotParams,
+    ts: float,
+    scale: np.ndarray,
+    settings: FeedforwardSettings,
+    corners: tuple[int, ...] = (),
+) -> tuple[Feedforward, dict[str, float]]:
+    """The off-line training of the feedforward network on one reference (see the module docstring).
+
+    Parameters
+    ----------
+    predictor, pparams
+        A `cnpc.control.predictor` predictor and its parameters.
+    pose : numpy.ndarray, shape (K, 3)
+        The reference poses; ``v``, ``w`` ``(K,)`` its speeds.
+    robot : RobotParams
+    ts : float
+        Ts, s.
+    scale : array, shape (3,)
+        Pose scales s of E, m, m, rad.
+    settings : FeedforwardSettings
+    corners : tuple of int
+        Samples where the reference's heading jumps, left out of stage 2.
+
+    Returns
+    -------
+    ff : Feedforward
+    report : dict
+        ``fit_cost`` (stage 1), ``indirect_cost_before`` and ``indirect_cost`` (E before and after stage 2).
+    """
+    mean, std = normalisation(pose, robot.max_torque)
+    params = init_mlp(jax.random.PRNGKey(settings.seed), N_INPUTS, settings.hidden, 2)
+    ff0 = Feedforward(params, jnp.asarray(mean), jnp.asarray(std))
+    targets = jnp.asarray(inverse_dynamics_torques(v, w, robot, ts))
+    weight = corner_weights(pose.shape[0], corners)
+    ff, fit_cost, before, after = _train(
+        predictor,
+        pparams,
+        ff0,
+        jnp.asarray(pose),
+        targets,
+        jnp.asarray(weight),
+        jnp.asarray(scale),
+        settings.fit_iterations,
+        settings.indirect_iterations,
+        robot,
+        ts,
+    )
+    return ff, {"fit_cost": float(fit_cost), "indirect_cost_before": float(before), "indirect_cost": float(after)}
+
+
+def online_update(predictor, pparams, s, ff: Feedforward, window: tuple, scale, robot, ts, rate) -> Feedforward:
+    """One on-line step on the current sample's term of E (5.25–5.28; `sample_residual`), normalised.
+
+    ``window = (q_r(k−1), q_r(k), q_r(k+1), τ_ref(k−1), τ_id(k), weight(k))``.
+    The step is the gradient's, ``−η Jᵀ r``, divided by ``‖J‖² + 1``
+    (normalised least mean squares): ‖J‖² bounds the curvature of the
+    sample's term, so every η in (0, 2) is stable whatever the scales.  A
+    plain gradient step is not: one N m moves a pose about 12 m in a sample
+    (DESIGN.md decision 11), so the curvature is about 6·10⁴ and any rate
+    above 3·10⁻⁵ diverges (measured: the weights overflow within 50 samples
+    at 10⁻³ and within 130 at 10⁻⁵).
+    """
+    qr_prev, qr, qr_next, tau_prev, tau_id, weight = window
+    flat, unravel = ravel_pytree(ff.params)
+
+    def residual(x):
+        f = ff._replace(params=unravel(x))
+        res = sample_residual(predictor, pparams, s, f, qr_prev, qr, qr_next, tau_prev, tau_id, scale, robot, ts)[0]
+        return weight * res
+
+    r, vjp = jax.vjp(residual, flat)
+    J = jax.jacrev(residual)(flat)
+    step = vjp(r)[0] / (jnp.sum(J**2) + 1.0)
+    return ff._replace(params=unravel(flat - rate * step))

@@ -1,0 +1,208 @@
+"""The three feedback methodologies of §5.3.2, as policies over the prediction horizon.
+
+Each methodology says what its decision vector p is and how, at horizon step
+i (time k+i), it turns p and what the rollout knows there (`Context`) into the
+feedback torques ``[τ₁, τ₂]`` that are added to the reference torques
+(5.51–5.52).  `cnpc.control.predictive` rolls the predictor forward under
+this policy and minimises the cost over p.
+
+``Neural`` (§5.3.2.1, 5.38–5.50, 5.53–5.88)
+    p = the feedback torque sequence ``τ_fb(k … k+N−1)`` (2N values).
+``Pid`` (§5.3.2.2, 5.89–5.206)
+    p = the nine gains ``[Kp, Ki, Kd]`` for x, y and θ; (5.96–5.98)::
+
+        netu_γ = e_γ(k) Kp_γ + (e_γ(k) + e_γ(k−1)) Ki_γ + (e_γ(k) − e_γ(k−1)) Kd_γ
+        u_γ = τ_max H(netu_γ),   τ₁ = u_x + u_y,   τ₂ = u_θ          (5.91–5.95)
+
+    with the robot-frame errors over ``error_scale`` (m, m, rad: 1, 1, 1 by
+    default, the thesis's units) and the bipolar sigmoid's (−1, 1) read in
+    units of max_torque (the thesis leaves that unit open).
+``InverseDynamics`` (§5.3.2.3, 5.207–5.305)
+    p = the corrections ``Δk = [Δk_x, Δk_y, Δk_θ]`` to the gains k*; the
+    velocity law (5.214) with ``k = k* + Δk``::
+
+        v_c = v_r cos e_θ + k_x e_x
+        ω_c = w_r + k_y v_r e_y + k_θ v_r sin e_θ
+
+    (reference speeds at k+1, where the torques held over the sample take
+    the robot), and the torques of (5.207) in the sampled form
+    ``τ = B⁻¹ M [(v_c − v̂)/Ts − Δv_r/Ts]``: the change of speed the law asks
+    for beyond the reference's own, which the reference torques supply.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from cnpc._jax import jnp
+from cnpc.control.base import speed_estimate
+from cnpc.robot import RobotParams, wheel_torques
+
+
+class Context(NamedTuple):
+    """What a policy knows at horizon step i (all JAX arrays)."""
+
+    q_prev: jnp.ndarray  # (3,) pose at k+i−1 (measured at i = 0, else predicted)
+    q: jnp.ndarray  # (3,) pose at k+i
+    tau_prev: jnp.ndarray  # (2,) torques over [k+i−1, k+i)
+    ref: jnp.ndarray  # (3,) q_r(k+i)
+    v_r: jnp.ndarray  # () v_r(k+i)
+    w_r: jnp.ndarray  # () w_r(k+i)
+    v_next: jnp.ndarray  # () v_r(k+i+1)
+    w_next: jnp.ndarray  # () w_r(k+i+1)
+
+
+def frame_error(ref: jnp.ndarray, q: jnp.ndarray) -> jnp.ndarray:
+    """The robot-frame error (3.37, 5.14) in JAX, e_θ wrapped to (−π, π]: ``(3,)``."""
+    d = ref - q
+    c, s = jnp.cos(q[2]), jnp.sin(q[2])
+    e_theta = jnp.arctan2(jnp.sin(d[2]), jnp.cos(d[2]))
+    return jnp.stack([c * d[0] + s * d[1], -s * d[0] + c * d[1], e_theta])
+
+
+@dataclass(frozen=True)
+class Neural:
+    """Neural predictive feedback: p is the feedback torque sequence (2N)."""
+
+    horizon: int
+    max_torque: float
+
+    def size(self) -> int:
+        return 2 * self.horizon
+
+    def initial(self) -> np.ndarray:
+        return np.zeros(self.size())
+
+    def bounds(self, tau_ff: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+        """The box that keeps every total torque τ_ref + τ_fb within ±max_torque."""
+        t = self.max_torque
+        return (-t - tau_ff[: self.horizon]).ravel(), (t - tau_ff[: self.horizon]).ravel()
+
+    def feedback(self, p: jnp.ndarray, i: int, ctx: Context, carry: Any) -> tuple[jnp.ndarray, Any]:
+        return p[2 * i : 2 * i + 2], carry
+
+    def shift(self, p: jnp.ndarray) -> jnp.ndarray:
+        """The warm start of the next sample: the sequence moved on by one, its last pair repeated."""
+        return jnp.concatenate([p[2:], p[-2:]])
+
+
+@dataclass(frozen=True)
+class Pid:
+    """Self-tuning nonlinear PID feedback: p is the nine gains."""
+
+    max_torque: float
+    error_scale: tuple[float, float, float]
+    initial_gains: tuple[float, float, float]
+    gain_limit: float
+
+    def size(self) -> int:
+        return 9
+
+    def initial(self) -> np.ndarray:
+        return np.tile(np.asarray(self.initial_gains, dtype=float), 3)
+
+    def bounds(self, tau_ff: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+        return -jnp.full(9, self.gain_limit), jnp.full(9, self.gain_limit)
+
+    def feedback(self, p: jnp.ndarray, i: int, ctx: Context, carry: Any) -> tuple[jnp.ndarray, Any]:
+        raw = frame_error(ctx.ref, ctx.q)
+        scale = jnp.asarray(self.error_scale)
+        e, e_prev = raw / scale, carry / scale
+        gains = p.reshape(3, 3)  # rows x, y, θ; columns Kp, Ki, Kd
+        net = e * gains[:, 0] + (e + e_prev) * gains[:, 1] + (e - e_prev) * gains[:, 2]
+        u = self.max_torque * jnp.tanh(0.5 * net)
+        return jnp.stack([u[0] + u[1], u[2]]), raw
+
+    def shift(self, p: jnp.ndarray) -> jnp.ndarray:
+        return p
+
+
+@dataclass(frozen=True)
+class InverseDynamics:
+    """Nonlinear inverse-dynamic feedback: p is the gain corrections Δk."""
+
+    robot: RobotParams
+    ts: float
+    gains: tuple[float, float, float]  # k* = (k_x 1/s, k_y 1/m², k_θ 1/m)
+    lower: tuple[float, float, float]  # the corrected gains' box
+    upper: tuple[float, float, float]
+
+    def size(self) -> int:
+        return 3
+
+    def initial(self) -> np.ndarray:
+        return np.zeros(3)
+
+    def bounds(self, tau_ff: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+        k = jnp.asarray(self.gains)
+        return jnp.asarray(self.lower) - k, jnp.asarray(self.upper) - k
+
+    def command(self, p: jnp.ndarray, ctx: Context) -> jnp.ndarray:
+        """The velocity law (5.214): ``[v_c, ω_c]``."""
+        kx, ky, kt = jnp.asarray(self.gains) + p
+        e = frame_error(ctx.ref, ctx.q)
+        v_c = ctx.v_next * jnp.cos(e[2]) + kx * e[0]
+        w_c = ctx.w_next + ctx.v_next * (ky * e[1] + kt * jnp.sin(e[2]))
+        return jnp.stack([v_c, w_c])
+
+    def feedback(self, p: jnp.ndarray, i: int, ctx: Context, carry: Any) -> tuple[jnp.ndarray, Any]:
+        speeds = speed_estimate(ctx.q_prev, ctx.q, ctx.tau_prev, self.robot, self.ts, jnp)
+        target = self.command(p, ctx)
+        # The reference torques already supply the reference's own change of speed.
+        own = jnp.stack([ctx.v_next - ctx.v_r, ctx.w_next - ctx.w_r])
+        accel = (target - speeds - own) / self.ts
+        body = jnp.stack([self.robot.mass * accel[0], self.robot.inertia * accel[1]])
+        return wheel_torques(body, self.robot, jnp), carry
+
+    def shift(self, p: jnp.ndarray) -> jnp.ndarray:
+        return p
+
+
+def lyapunov(error: np.ndarray, ky: float) -> np.ndarray:
+    """V = ½(e_x² + e_y²) + (1 − cos e_θ)/k_y (5.217), for errors ``(..., 3)``."""
+    e = np.asarray(error, dtype=float)
+    return 0.5 * (e[..., 0] ** 2 + e[..., 1] ** 2) + (1.0 - np.cos(e[..., 2])) / ky
+
+
+def error_rate(error: np.ndarray, v_r: float, w_r: float, gains: tuple[float, float, float]) -> np.ndarray:
+    """The closed-loop error dynamics under the law (5.214) with exact speed tracking (5.219), ``(3,)``."""
+    ex, ey, et = np.asarray(error, dtype=float)
+    kx, ky, kt = gains
+    w = w_r + v_r * (ky * ey + kt * np.sin(et))
+    return np.array([w * ey - kx * ex, -w * ex + v_r * np.sin(et), -v_r * (ky * ey + kt * np.sin(et))])
+
+
+def pole_placement(xi: float, wn: float, ts: float, v_r: float, sigma: float) -> tuple[float, float, float]:
+    """The gains k* of (5.225–5.232) with the gain schedule (5.235) for k_y*.
+
+    ``z₁ = −e^{−2ξω_nTs}``, ``z₂,₃ = −e^{(−ξ ± j√(1−ξ²)) ω_n Ts}``;
+    ``k_x* = k_θ* = (z₁ + z₂ + z₃ + 3) / (Ts (1 + v_r))``; ``k_y* = σ |v_r|``.
+    """
+    z1 = -np.exp(-2 * xi * wn * ts)
+    z23 = -np.exp((-xi + 1j * np.sqrt(1 - xi**2)) * wn * ts)
+    total = z1 + 2 * z23.real
+    k = float((total + 3) / (ts * (1 + v_r)))
+    return k, float(sigma * abs(v_r)), k
+
+
+def loop_radius(gains: tuple[float, float, float], v_r: float, w_r: float, ts: float) -> float:
+    """Spectral radius of the sampled, linearised closed loop (Appendix F; DESIGN.md decision 12).
+
+    State ``[e_x, e_y, e_θ, δv, δω]`` (δ: speed minus the reference's): the
+    kinematic error (5.211) by an Euler step of Ts, and the inverse dynamics
+    reaching the law's speeds (5.214) one sample later.  Below 1: stable.
+    """
+    kx, ky, kt = gains
+    A = np.array(
+        [
+            [1.0, ts * w_r, 0.0, -ts, 0.0],
+            [-ts * w_r, 1.0, ts * v_r, 0.0, 0.0],
+            [0.0, 0.0, 1.0, 0.0, -ts],
+            [kx, 0.0, 0.0, 0.0, 0.0],
+            [0.0, v_r * ky, v_r * kt, 0.0, 0.0],
+        ]
+    )
+    return float(np.max(np.abs(np.linalg.eigvals(A))))

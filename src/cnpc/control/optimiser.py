@@ -1,0 +1,133 @@
+"""The per-sample predictive problem's solvers (5.30–5.37, 5.53–5.76; DESIGN.md decision 11).
+
+Each sample, a predictive controller minimises ``J(p) = ½ ‖r(p)‖²`` over its
+decision vector p (the feedback torque sequence, or a methodology's gains)
+inside a box ``lower ≤ p ≤ upper``.  ``r`` stacks the weighted residuals of
+the cost (`cnpc.control.predictive`), so J is the thesis's quadratic cost
+(5.37) written as a sum of squares.
+
+``levenberg_marquardt``
+    The default (``optimiser = "lm"``): ``iterations`` projected
+    Levenberg–Marquardt steps ``(JᵀJ + λ (diag JᵀJ + ε)) δ = −Jᵀ r``, each kept
+    only if it lowers J (λ shrinks by 3 on success and grows by 10 on failure),
+    warm-started from the previous sample's solution.  A few iterations
+    converge this small least-squares problem where the fixed-step rule does
+    not (decision 11).
+``gradient_steps``
+    The thesis's rule (``optimiser = "thesis"``): ``p ← p − η ∂J/∂p``
+    (5.38–5.50, 5.59–5.76, 5.99–5.102), ``iterations`` times, projected on
+    the box, with no acceptance test.
+
+The Jacobian ∂r/∂p is whatever the residual function differentiates to: the
+exact one by forward-mode autodiff through the whole rollout, or the thesis's
+one-step blocks (`cnpc.control.predictive` builds the residual so).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+from cnpc._jax import jax, jnp
+
+EPSILON = 1e-9
+
+
+class Solution(NamedTuple):
+    """The result of one sample's optimisation."""
+
+    p: jnp.ndarray  # the decision vector
+    cost: jnp.ndarray  # J at p
+    initial_cost: jnp.ndarray  # J at the warm start
+    accepted: jnp.ndarray  # steps kept (LM) or taken (thesis rule)
+
+
+def _with_jacobian(residual: Callable) -> Callable:
+    """``p ↦ (∂r/∂p, r)`` in one forward-mode pass."""
+
+    def both(p: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+        r = residual(p)
+        return r, r
+
+    return jax.jacfwd(both, has_aux=True)
+
+
+def levenberg_marquardt(
+    residual: Callable[[jnp.ndarray], jnp.ndarray],
+    p0: jnp.ndarray,
+    lower: jnp.ndarray,
+    upper: jnp.ndarray,
+    iterations: int,
+    damping: float = 1e-2,
+) -> Solution:
+    """Projected, monotone Levenberg–Marquardt on ``½‖residual(p)‖²`` from ``p0``.
+
+    Parameters
+    ----------
+    residual : callable
+        ``p (n,) -> r (m,)``, pure and differentiable.
+    p0, lower, upper : array, shape (n,)
+        Warm start and box (``p0`` is projected first).
+    iterations : int
+        Steps tried (each costs one Jacobian and one trial residual).
+    damping : float
+        The initial λ.
+
+    Examples
+    --------
+    >>> sol = levenberg_marquardt(lambda p: p - 2.0, jnp.zeros(2), -jnp.ones(2) * 9, jnp.ones(2) * 9, 5)
+    >>> [round(float(v), 6) for v in sol.p]
+    [2.0, 2.0]
+    """
+    jac = _with_jacobian(residual)
+    p0 = jnp.clip(p0, lower, upper)
+    r0 = residual(p0)
+    c0 = 0.5 * r0 @ r0
+
+    def body(_, carry):
+        p, cost, lam, accepted = carry
+        J, r = jac(p)
+        g, H = J.T @ r, J.T @ J
+        delta = jnp.linalg.solve(H + lam * (jnp.diag(jnp.diag(H)) + EPSILON * jnp.eye(p.shape[0])), -g)
+        trial = jnp.clip(p + delta, lower, upper)
+        rt = residual(trial)
+        ct = 0.5 * rt @ rt
+        ok = ct < cost
+        return (
+            jnp.where(ok, trial, p),
+            jnp.where(ok, ct, cost),
+            jnp.where(ok, lam / 3.0, lam * 10.0),
+            accepted + ok.astype(jnp.int32),
+        )
+
+    p, cost, _, accepted = jax.lax.fori_loop(0, iterations, body, (p0, c0, jnp.asarray(damping), jnp.asarray(0)))
+    return Solution(p, cost, c0, accepted)
+
+
+def gradient_steps(
+    residual: Callable[[jnp.ndarray], jnp.ndarray],
+    p0: jnp.ndarray,
+    lower: jnp.ndarray,
+    upper: jnp.ndarray,
+    iterations: int,
+    rate: float,
+) -> Solution:
+    """The thesis's fixed-step gradient rule ``p ← clip(p − η Jᵀ r)``, ``iterations`` times.
+
+    Examples
+    --------
+    >>> sol = gradient_steps(lambda p: p - 2.0, jnp.zeros(1), -jnp.ones(1), jnp.ones(1) * 9, 50, 0.5)
+    >>> round(float(sol.p[0]), 6)
+    2.0
+    """
+    jac = _with_jacobian(residual)
+    p0 = jnp.clip(p0, lower, upper)
+    r0 = residual(p0)
+
+    def body(_, p):
+        J, r = jac(p)
+        return jnp.clip(p - rate * (J.T @ r), lower, upper)
+
+    p = jax.lax.fori_loop(0, iterations, body, p0)
+    r = residual(p)
+    return Solution(p, 0.5 * r @ r, 0.5 * r0 @ r0, jnp.asarray(iterations))

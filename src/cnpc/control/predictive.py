@@ -1,0 +1,257 @@
+"""Adaptive neural predictive control (chapter 5): one pure step shared by the three methodologies.
+
+Each sample k, from the measured pose q(k):
+
+1. **Adapt** (§4.4, §5.3.2): the predictor learns from the newest measured
+   pattern (q(k−2), q(k−1), τ(k−2), τ(k−1)) → q(k), one Appendix-D step at
+   ``online_rate``, and its recurrent state moves on in series-parallel mode.
+2. **Reference torques** (§5.3.1): the feedforward network gives
+   τ_ref(k … k+H−1) along the reference window (`cnpc.control.feedforward`).
+3. **Predict and optimise** (5.30–5.37, 5.53–5.76): the predictor is rolled
+   H = N + coast samples ahead from (q(k−1), q(k), τ(k−1)) under the
+   methodology's policy (`cnpc.control.methods`), torques
+   ``τ = sat(τ_ref + τ_fb)`` (5.51–5.52); the cost is minimised over the
+   methodology's decision vector p by `cnpc.control.optimiser`.
+4. **Apply** the first torque pair (DESIGN.md decision 4) and adapt the
+   feedforward network (5.25–5.28).
+
+The cost
+--------
+``cost = "scaled"`` (the default; DESIGN.md decision 11), a sum of squares::
+
+    J = ½ Q Σ_{i=1..H} ‖[e_x/ℓ, e_y/ℓ, e_θ/α]_i‖²  +  ½ R Σ_{i=0..N−1} ‖τ_fb,i / τ_max‖²
+      + ½ Q_v Σ_{i=0..H−1} ‖[(v̄_i − v̄_r,i)/ℓ_v, (ω̄_i − ω̄_r,i)/α_v]‖²
+
+with e the robot-frame error (3.37, 5.14) of the predicted pose against
+q_r(k+i), v̄, ω̄ the mean speeds over predicted sample i (from its two
+poses) against the reference's, ℓ = 0.05 m, α = 0.1 rad, ℓ_v = 0.05 m/s,
+α_v = 0.2 rad/s.  The ``coast`` samples after the horizon are predicted with
+the reference torques alone and weighted like the others: they make the
+speed at the horizon's end visible, which a pose cost at the samples alone
+leaves free (a period-2 ringing between sample points; with N = 1 it is
+marginally stable even on the exact model).  ``cost = "thesis"`` is (5.37)
+as written: ``½ Q Σ ‖e‖² + ½ R Σ ‖τ_fb‖²`` in m, rad and N m, no coast and
+no speed term.
+
+The gradient
+------------
+``gradient = "exact"``: forward-mode autodiff through the whole rollout
+(context units, fed-back poses and the policy's dependence on them).
+``gradient = "thesis"`` (5.71–5.86, DESIGN.md decision 5): each predicted
+pose depends on p only through the torque just before it, through the
+one-step Jacobian ∂q_m(k+i)/∂τ(k+i−1), the paths through the recurrent
+state and the fed-back poses dropped.  It is built by stopping the gradient
+on everything the rollout carries and letting each step's pose vary with
+its torque through that one-step Jacobian.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache, partial
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from cnpc._jax import jax, jnp
+from cnpc.control import feedforward as ffw
+from cnpc.control.methods import Context, frame_error
+from cnpc.control.optimiser import gradient_steps, levenberg_marquardt
+
+sg = jax.lax.stop_gradient
+
+
+class Track(NamedTuple):
+    """The reference as the jitted step reads it, padded past its end (it then stands still)."""
+
+    pose: jnp.ndarray  # (K + P, 3)
+    v: jnp.ndarray  # (K + P,)
+    w: jnp.ndarray  # (K + P,)
+    tau_id: jnp.ndarray  # (K + P, 2) the reference's inverse-dynamics torques
+    weight: jnp.ndarray  # (K + P,) 0 where the reference's next pose is out of reach (corners)
+
+
+class State(NamedTuple):
+    """Everything a predictive controller remembers between samples (a pytree)."""
+
+    pparams: Any  # the predictor's weights (adapted on-line)
+    recurrent: Any  # its recurrent state before pattern k−1
+    q_prev2: jnp.ndarray  # q(k−2)
+    q_prev: jnp.ndarray  # q(k−1)
+    tau_prev2: jnp.ndarray  # τ(k−2)
+    tau_prev: jnp.ndarray  # τ(k−1)
+    ff: ffw.Feedforward  # the feedforward network (adapted on-line)
+    ff_prev: jnp.ndarray  # τ_ref(k−1)
+    p: jnp.ndarray  # the warm start of the decision vector
+    e_prev: jnp.ndarray  # the robot-frame error at k−1 (the PID's memory)
+
+
+@dataclass(frozen=True)
+class Config:
+    """What the step is compiled for (hashable; every field is static)."""
+
+    method: Any
+    predictor: Any
+    horizon: int
+    coast: int
+    q: float
+    r: float
+    speed_weight: float
+    smoothing: float  # weight on the change of a methodology's gains from the last sample
+    scaled: bool
+    exact: bool
+    optimiser: str
+    iterations: int
+    rate: float
+    online_rate: float
+    ff_online_rate: float
+    max_torque: float
+    robot: Any
+    ts: float
+    error_scale: tuple[float, float, float]
+    speed_scale: tuple[float, float]
+    envelope: float  # the predictor's speed envelope, m/s (inf: none)
+
+
+def mean_speeds(q0: jnp.ndarray, q1: jnp.ndarray, ts: float) -> jnp.ndarray:
+    """Mean ``[v̄, ω̄]`` over a sample from its two poses (as `cnpc.geometry.mean_body_speeds`)."""
+    d = q1 - q0
+    heading = q0[2] + 0.5 * d[2]
+    return jnp.stack([(d[0] * jnp.cos(heading) + d[1] * jnp.sin(heading)) / ts, d[2] / ts])
+
+
+def _thesis_step(cfg: Config, pparams, s, qp, q, tp, tau):
+    """One predicted step whose pose varies with ``tau`` only through the one-step Jacobian (5.81–5.86)."""
+    s, qp, q, tp = sg(s), sg(qp), sg(q), sg(tp)
+    q_next, s2 = cfg.predictor.one_step(pparams, s, qp, q, tp, sg(tau))
+    jac = jax.jacfwd(lambda t: cfg.predictor.one_step(pparams, s, qp, q, tp, t)[0])(sg(tau))
+    return sg(q_next) + jac @ (tau - sg(tau)), sg(s2)
+
+
+def rollout(cfg: Config, p, pparams, start, ref, v, w, tau_ff, e_prev, p_last):
+    """The residuals of J under decision vector p, the predicted poses ``(H, 3)`` and torques ``(H, 2)``."""
+    s, qp, q, tp = start
+    carry = e_prev
+    pose_res, torque_res, speed_res, poses, taus = [], [], [], [], []
+    for i in range(cfg.horizon + cfg.coast):
+        ctx = Context(qp, q, tp, ref[i], v[i], w[i], v[i + 1], w[i + 1])
+        if i < cfg.horizon:
+            u, carry = cfg.method.feedback(p, i, ctx, carry)
+            torque_res.append(u / cfg.max_torque if cfg.scaled else u)
+        else:
+            u = jnp.zeros(2)
+        tau = jnp.clip(tau_ff[i] + u, -cfg.max_torque, cfg.max_torque)
+        if cfg.exact:
+            q_next, s = cfg.predictor.one_step(pparams, s, qp, q, tp, tau)
+        else:
+            q_next, s = _thesis_step(cfg, pparams, s, qp, q, tp, tau)
+        e = frame_error(ref[i + 1], q_next)
+        pose_res.append(e / jnp.asarray(cfg.error_scale) if cfg.scaled else e)
+        if cfg.speed_weight > 0:
+            dv = mean_speeds(q, q_next, cfg.ts) - mean_speeds(ref[i], ref[i + 1], cfg.ts)
+            speed_res.append(dv / jnp.asarray(cfg.speed_scale))
+        poses.append(q_next)
+        taus.append(tau)
+        qp, q, tp = q, q_next, tau
+    parts = [np.sqrt(cfg.q) * jnp.concatenate(pose_res), np.sqrt(cfg.r) * jnp.concatenate(torque_res)]
+    if speed_res:
+        parts.append(np.sqrt(cfg.speed_weight) * jnp.concatenate(speed_res))
+    if cfg.smoothing > 0:
+        parts.append(np.sqrt(cfg.smoothing) * (p - p_last))
+    return jnp.concatenate(parts), jnp.stack(poses), jnp.stack(taus)
+
+
+def _where(flag, a, b):
+    return jax.tree.map(lambda x, y: jnp.where(flag, x, y), a, b)
+
+
+def step(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track: Track) -> tuple[State, jnp.ndarray, dict]:
+    """One sample of a predictive controller: pure, jit-compilable and vmap-able (see the module docstring).
+
+    Parameters
+    ----------
+    cfg : Config
+        Static.
+    state : State
+    pose : array, shape (3,)
+        The measured q(k).
+    k : int array
+        The sample.
+    track : Track
+        The padded reference.
+
+    Returns
+    -------
+    state, torques (2,), info
+        ``info`` holds JAX scalars and small arrays: cost, predicted poses, gains.
+    """
+    started = k > 0
+    H = cfg.horizon + cfg.coast
+    # 1. adapt the predictor on the newest measured pattern, move its recurrent state on
+    learned = cfg.predictor.learn(
+        state.pparams, state.recurrent, state.q_prev2, state.q_prev, state.tau_prev2, state.tau_prev, pose,
+        cfg.online_rate,
+    )  # fmt: skip
+    pparams = _where(started & (cfg.online_rate > 0), learned, state.pparams)
+    _, moved = cfg.predictor.one_step(
+        pparams, state.recurrent, state.q_prev2, state.q_prev, state.tau_prev2, state.tau_prev
+    )
+    recurrent = _where(started, moved, state.recurrent)
+    q_prev = jnp.where(started, state.q_prev, pose)
+    # 2. the reference window and its reference torques
+    ref = jax.lax.dynamic_slice_in_dim(track.pose, k, H + 1)
+    v = jax.lax.dynamic_slice_in_dim(track.v, k, H + 1)
+    w = jax.lax.dynamic_slice_in_dim(track.w, k, H + 1)
+    tau_ff = ffw.sequence(state.ff, ref, state.ff_prev)
+    # 3. predict and optimise
+    start = (recurrent, q_prev, pose, state.tau_prev)
+    e_prev = jnp.where(started, state.e_prev, frame_error(ref[0], pose))
+
+    def residual(p):
+        return rollout(cfg, p, pparams, start, ref, v, w, tau_ff, e_prev, state.p)[0]
+
+    lower, upper = cfg.method.bounds(tau_ff)
+    if cfg.optimiser == "lm":
+        sol = levenberg_marquardt(residual, state.p, lower, upper, cfg.iterations)
+    else:
+        sol = gradient_steps(residual, state.p, lower, upper, cfg.iterations, cfg.rate)
+    _, poses, taus = rollout(cfg, sol.p, pparams, start, ref, v, w, tau_ff, e_prev, state.p)
+    tau = taus[0]
+    # 4. adapt the feedforward network on this sample's term of its training error
+    window = (track.pose[jnp.maximum(k - 1, 0)], ref[0], ref[1], state.ff_prev, track.tau_id[k], track.weight[k])
+    ff = ffw.online_update(
+        cfg.predictor, pparams, recurrent, state.ff, window, jnp.asarray(cfg.error_scale), cfg.robot, cfg.ts,
+        cfg.ff_online_rate,
+    )  # fmt: skip
+    ff = _where(cfg.ff_online_rate > 0, ff, state.ff)
+    e_now = frame_error(ref[0], pose)
+    new = State(pparams, recurrent, q_prev, pose, state.tau_prev, tau, ff, tau_ff[0], cfg.method.shift(sol.p), e_now)
+    speeds = jax.vmap(mean_speeds, (0, 0, None))(jnp.vstack([pose[None], poses[:-1]]), poses, cfg.ts)
+    info = {
+        "cost": sol.cost,
+        "cost_start": sol.initial_cost,
+        "steps_kept": sol.accepted,
+        "tau_ref_right": tau_ff[0, 0],
+        "tau_ref_left": tau_ff[0, 1],
+        "predicted": poses[: cfg.horizon],
+        "params": sol.p,
+        "outside_envelope": jnp.any(jnp.abs(speeds[:, 0]) > cfg.envelope).astype(jnp.float64),
+    }
+    return new, tau, info
+
+
+@lru_cache(maxsize=32)
+def compiled_step(cfg: Config):
+    """`step` jit-compiled for ``cfg`` (built once per distinct configuration)."""
+    return jax.jit(partial(step, cfg))
+
+
+def pad_track(reference: Any, robot: Any, extra: int) -> Track:
+    """The reference extended by ``extra`` copies of its last sample (`cnpc.trajectory.Reference.window`'s rule)."""
+
+    def pad(a):
+        return jnp.asarray(np.concatenate([a, np.repeat(a[-1:], extra, axis=0)]))
+
+    tau_id = ffw.inverse_dynamics_torques(reference.v, reference.w, robot, reference.sample_time)
+    weight = ffw.corner_weights(reference.samples, reference.corners)
+    return Track(pad(reference.pose), pad(reference.v), pad(reference.w), pad(tau_id), pad(weight))
