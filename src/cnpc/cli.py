@@ -108,6 +108,19 @@ def _parser() -> argparse.ArgumentParser:
     _scenario_command(
         sub, "plan", "re-plan a scenario's path round its obstacles (chapter 6), without running", "-plan"
     )
+    compare = sub.add_parser("compare", help="run scenarios x controllers and tabulate them beside the thesis")
+    compare.add_argument(
+        "spec", nargs="?", metavar="SPEC.toml", help="scenarios, controllers, set (default: the thesis set)"
+    )
+    compare.add_argument("--out", metavar="DIR", default="results/compare", help="results folder (results/compare)")
+    compare.add_argument("--jobs", type=_positive, metavar="N", help="worker processes (default: one a core)")
+    compare.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override in every run")
+    sweep = sub.add_parser("sweep", help="run a grid over scenario keys and tabulate and plot it")
+    sweep.add_argument("scenario", nargs="?", metavar="SCENARIO", help="scenario file (default: the lemniscate)")
+    sweep.add_argument("--grid", action="append", required=True, metavar="KEY=V1,V2,...", help="a key and its values")
+    sweep.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override in every run")
+    sweep.add_argument("--out", metavar="DIR", default="results/sweep", help="results folder (results/sweep)")
+    sweep.add_argument("--jobs", type=_positive, metavar="N", help="worker processes (default: one a core)")
     show = sub.add_parser("show", help="print the metrics of a results folder")
     show.add_argument("directory", metavar="DIR")
     export = sub.add_parser("export", help="export a run's wheel commands to a real robot")
@@ -123,6 +136,73 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text[:40]!r}") from None
+    if not 1 <= value <= 256:
+        raise argparse.ArgumentTypeError(f"must be 1 to 256, got {value}")
+    return value
+
+
+def _experiment(jobs: list, kind: str, args: argparse.Namespace, console: Console, interrupts: Interrupts) -> list:
+    """Train what the jobs need, run them in a pool with a progress bar; the rows."""
+    from cnpc.experiments import prepare, run_jobs
+    from cnpc.folders import check_target
+    from cnpc.tables import progress_bar
+
+    out = Path(args.out)
+    check_target(out)
+    with progress_bar(console) as progress:
+        task = progress.add_task(f"{kind}: identifiers", total=len(jobs))
+        prepare(jobs)
+        interrupts.check()
+        progress.update(task, description=f"{kind}: {len(jobs)} runs")
+
+        def done(count: int) -> None:
+            progress.update(task, completed=count)
+            interrupts.check()
+
+        return run_jobs(jobs, args.jobs, done)
+
+
+def _compare(args: argparse.Namespace, console: Console, interrupts: Interrupts) -> None:
+    from cnpc.experiments import COLUMNS, markdown, save, spec_jobs, table_rows, thesis_jobs
+    from cnpc.tables import simple_table
+
+    jobs = spec_jobs(args.spec) if args.spec else thesis_jobs()
+    for job in jobs:
+        job["set"] = [*job.get("set", []), *args.set]
+    rows = _experiment(jobs, "compare", args, console, interrupts)
+    cells = table_rows(rows)
+    save(args.out, "compare", rows, markdown(COLUMNS, cells, "cnpc compare (MSE over k >= 1)"), None)
+    console.print(simple_table(COLUMNS, cells, "compare"))
+    console.print(f"results in {args.out}/compare.json and compare.md")
+
+
+def _sweep(args: argparse.Namespace, console: Console, interrupts: Interrupts) -> None:
+    from cnpc.errors import ScenarioError
+    from cnpc.experiments import markdown, save, sweep_cells, sweep_figure, sweep_jobs
+    from cnpc.tables import simple_table
+
+    grid: dict[str, list[str]] = {}
+    for text in args.grid:
+        key, sep, values = text.partition("=")
+        if not sep or not key or not values:
+            raise ScenarioError(f"--grid {text[:60]!r}: expected KEY=V1,V2,...")
+        grid[key.strip()] = [v.strip() for v in values.split(",")]
+    jobs = sweep_jobs(args.scenario, grid, args.set)
+    if len(jobs) > 10_000:
+        raise ScenarioError(f"--grid: {len(jobs)} runs, more than 10000")
+    rows = _experiment(jobs, "sweep", args, console, interrupts)
+    keys = list(grid)
+    header, cells = sweep_cells(rows, keys)
+    save(args.out, "sweep", rows, markdown(header, cells, "cnpc sweep"), sweep_figure(rows, keys))
+    console.print(simple_table(header, cells, "sweep"))
+    console.print(f"results in {args.out}/sweep.json, sweep.md and sweep.png")
+
+
 def _run(args: argparse.Namespace, console: Console, interrupts: Interrupts) -> None:
     from cnpc.pipeline import run
     from cnpc.tables import print_metrics, progress_bar
@@ -136,7 +216,10 @@ def _run(args: argparse.Namespace, console: Console, interrupts: Interrupts) -> 
             progress.update(task, completed=done)
             interrupts.check()
 
-        result = run(scenario, progress=report)
+        def training() -> None:
+            progress.update(task, description=f"{scenario.name}: training the identifier (first run only, cached)")
+
+        result = run(scenario, progress=report, on_training=training, training_progress=lambda *_: interrupts.check())
         progress.update(task, description=f"{scenario.name}: writing results")
         interrupts.check()
         result.save(out)
@@ -222,7 +305,15 @@ def main(argv: list[str] | None = None) -> int:
 
         args = _parser().parse_args(argv)
         console = Console()
-        commands = {"run": _run, "identify": _identify, "plan": _plan, "show": _show, "export": _export}
+        commands = {
+            "run": _run,
+            "identify": _identify,
+            "plan": _plan,
+            "compare": _compare,
+            "sweep": _sweep,
+            "show": _show,
+            "export": _export,
+        }
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             commands[args.command](args, console, interrupts)

@@ -31,7 +31,7 @@ from typing import Any
 from cnpc.errors import OutputError
 
 MANIFEST = ".cnpc.json"
-FOLDER_KINDS = ("run", "identify", "plan")  # the folders `write_atomically` may replace
+FOLDER_KINDS = ("run", "identify", "plan", "compare", "sweep")  # the folders `write_atomically` may replace
 MAX_READ_BYTES = 64 * 2**20  # a file larger than this is not one cnpc wrote
 NAME_MAX = 255  # bytes of one path component on every common file system
 

@@ -61,6 +61,7 @@ def run(
     *,
     progress: Callable[[int], None] | None = None,
     on_training: Callable[[], None] | None = None,
+    training_progress: Callable[[str, int, int, float], None] | None = None,
     cache_dir: Path | None = None,
 ) -> RunResult:
     """Run one scenario and return its record.
@@ -78,6 +79,8 @@ def run(
         Called with the number of samples done.
     on_training : callable, optional
         Called before the identifier is trained (a cache miss), so a user can be told.
+    training_progress : callable, optional
+        ``(stage, epoch, epochs, mse)`` during that training.
     cache_dir : Path, optional
         The identifier cache (default `cnpc.identify.default_cache_dir`).
 
@@ -99,7 +102,8 @@ def run(
     if needs_identifier(scenario.controller):
         if on_training is not None and not cache_path(plant, scenario.identifier, scenario.simulation.seed).exists():
             on_training()
-        identifier = load_or_train(plant, scenario.identifier, scenario.simulation.seed, cache_dir=cache_dir)
+        seed = scenario.simulation.seed
+        identifier = load_or_train(plant, scenario.identifier, seed, cache_dir, training_progress)
     controller = build_controller(
         scenario.controller,
         scenario.robot,

@@ -227,3 +227,22 @@ def plot_run(result: RunResult, directory: str | Path | None = None) -> dict[str
         for name, fig in figures.items():
             fig.savefig(out / f"{name}.png", dpi=110)
     return figures
+
+
+def plot_sweep(x_label: str, series: dict[str, tuple[list[float], list[float], list[float]]], path: Path) -> Figure:
+    """A sweep (Figs. 5.8, 5.11): position MSE and step time against the first key, one line a series.
+
+    ``series`` maps a label to ``(x, position MSE, step ms)``; failed runs are left out.  Saved to ``path``.
+    """
+    fig = Figure(figsize=(9.0, 3.6))
+    mse_ax, time_ax = fig.subplots(1, 2)
+    for label, (x, mse, ms) in series.items():
+        mse_ax.plot(x, mse, marker="o", label=label)
+        time_ax.plot(x, ms, marker="o", label=label)
+    mse_ax.set(xlabel=x_label, ylabel="MSE x + y (m²)", yscale="log", title="tracking")
+    time_ax.set(xlabel=x_label, ylabel="step time, median (ms)", title="computation")
+    if len(series) > 1:
+        mse_ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    return fig

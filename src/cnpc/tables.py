@@ -119,3 +119,13 @@ def detours_table(detours: list[dict[str, Any]], title: str = "detours") -> Tabl
             row.append(" / ".join(_fmt(d["window_mse"][k]) for k in ("x", "y", "theta")))
         table.add_row(*row)
     return table
+
+
+def simple_table(header: list[str], cells: list[list[str]], title: str) -> Table:
+    """A table of ready-made cells (the compare and sweep tables)."""
+    table = Table(title=title)
+    for name in header:
+        table.add_column(name)
+    for row in cells:
+        table.add_row(*row)
+    return table

@@ -149,9 +149,9 @@ class InverseDynamicsSettings(PredictiveSettings):
 
 
 def _method(settings: PredictiveSettings, robot: RobotParams, ts: float, reference: Reference) -> Any:
-    scale = (settings.position_scale, settings.position_scale, settings.angle_scale)
     if isinstance(settings, PidSettings):
-        return methods.Pid(robot.max_torque, tuple(settings.error_scale), tuple(settings.initial_gains), settings.gain_limit)
+        gains = tuple(settings.initial_gains)
+        return methods.Pid(robot.max_torque, tuple(settings.error_scale), gains, settings.gain_limit)
     if isinstance(settings, InverseDynamicsSettings):
         v_r = float(np.median(np.abs(reference.v)))
         w_r = float(np.median(np.abs(reference.w)))
@@ -276,4 +276,5 @@ class PredictiveController:
             gains = np.asarray(cfg.method.gains) + p
             info["k_x"], info["k_y"], info["k_theta"] = (float(g) for g in gains)
             info["dk_x"], info["dk_y"], info["dk_theta"] = (float(g) for g in p)
+            info["lyapunov"] = float(methods.lyapunov(np.asarray(raw["error"]), float(gains[1])))
         return info

@@ -38,9 +38,8 @@ from functools import partial
 from typing import Any, NamedTuple
 
 import numpy as np
-from pydantic import Field
-
 from jax.flatten_util import ravel_pytree
+from pydantic import Field
 
 from cnpc._jax import jax, jnp
 from cnpc.control.base import speed_estimate
@@ -122,7 +121,9 @@ def normalisation(pose: np.ndarray, max_torque: float) -> tuple[np.ndarray, np.n
     return np.concatenate([mean, mean, [0.0, 0.0]]), np.concatenate([std, std, [max_torque, max_torque]])
 
 
-def sample_residual(predictor, pparams, s, ff: Feedforward, qr_prev, qr, qr_next, tau_prev, tau_id, scale, robot, ts):
+def sample_residual(
+    predictor, pparams, s, ff: Feedforward, qr_prev, qr, qr_next, tau_prev, tau_id, scale, robot, ts
+) -> tuple[jnp.ndarray, Any, jnp.ndarray]:
     """Sample k's term of E: pose residual ``(3,)`` and speed residual ``(2,)`` stacked, and the next recurrent state.
 
     The network's torque τ_ref(k) (from its previous output ``tau_prev``) is
@@ -187,7 +188,7 @@ def _train(predictor, pparams, ff0, pose, targets, weight, scale, fit_iterations
 
     def unflat(flat):
         parts = jnp.split(flat, np.cumsum(sizes)[:-1])
-        return ff0._replace(params=jax.tree.unflatten(tree, [p.reshape(s) for p, s in zip(parts, shapes)]))
+        return ff0._replace(params=jax.tree.unflatten(tree, [p.reshape(s) for p, s in zip(parts, shapes, strict=True)]))
 
     tmax = ff0.in_std[-1]
 

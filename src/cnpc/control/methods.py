@@ -191,18 +191,31 @@ def pole_placement(xi: float, wn: float, ts: float, v_r: float, sigma: float) ->
 def loop_radius(gains: tuple[float, float, float], v_r: float, w_r: float, ts: float) -> float:
     """Spectral radius of the sampled, linearised closed loop (Appendix F; DESIGN.md decision 12).
 
-    State ``[e_x, e_y, e_θ, δv, δω]`` (δ: speed minus the reference's): the
-    kinematic error (5.211) by an Euler step of Ts, and the inverse dynamics
-    reaching the law's speeds (5.214) one sample later.  Below 1: stable.
+    State ``[e_x, e_y, e_θ, δv, δω]`` (δ: speed minus the reference's).  The
+    inverse dynamics take the speeds from δ(k) to the law's (5.214) by k+1
+    with a constant torque, so over the sample the robot moves at their mean;
+    the kinematic error (5.211), linearised about e = 0, is stepped with that
+    mean speed::
+
+        c(k)   = [k_x e_x,  v_r (k_y e_y + k_θ e_θ)]         (the law's δ)
+        e_x'   = e_x + Ts (w_r e_y − (δv + c_v)/2)
+        e_y'   = e_y + Ts (−w_r e_x + v_r e_θ)
+        e_θ'   = e_θ − Ts (δω + c_ω)/2
+        δ'     = c(k)
+
+    Below 1: stable.  The tuned defaults give 0.72–0.96 on the three cases'
+    speeds; the thesis's pole-placement k_x* = k_θ* ≈ 6.5 s⁻¹ gives 1.28.
     """
     kx, ky, kt = gains
+    cv = np.array([kx, 0.0, 0.0, 0.0, 0.0])
+    cw = np.array([0.0, v_r * ky, v_r * kt, 0.0, 0.0])
     A = np.array(
         [
-            [1.0, ts * w_r, 0.0, -ts, 0.0],
-            [-ts * w_r, 1.0, ts * v_r, 0.0, 0.0],
-            [0.0, 0.0, 1.0, 0.0, -ts],
-            [kx, 0.0, 0.0, 0.0, 0.0],
-            [0.0, v_r * ky, v_r * kt, 0.0, 0.0],
+            np.array([1.0, ts * w_r, 0.0, 0.0, 0.0]) - 0.5 * ts * (np.array([0.0, 0.0, 0.0, 1.0, 0.0]) + cv),
+            np.array([-ts * w_r, 1.0, ts * v_r, 0.0, 0.0]),
+            np.array([0.0, 0.0, 1.0, 0.0, 0.0]) - 0.5 * ts * (np.array([0.0, 0.0, 0.0, 0.0, 1.0]) + cw),
+            cv,
+            cw,
         ]
     )
     return float(np.max(np.abs(np.linalg.eigvals(A))))

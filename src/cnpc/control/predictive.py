@@ -128,7 +128,9 @@ def _thesis_step(cfg: Config, pparams, s, qp, q, tp, tau):
     return sg(q_next) + jac @ (tau - sg(tau)), sg(s2)
 
 
-def rollout(cfg: Config, p, pparams, start, ref, v, w, tau_ff, e_prev, p_last):
+def rollout(
+    cfg: Config, p, pparams, start, ref, v, w, tau_ff, e_prev, p_last
+) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
     """The residuals of J under decision vector p, the predicted poses ``(H, 3)`` and torques ``(H, 2)``."""
     s, qp, q, tp = start
     carry = e_prev
@@ -165,6 +167,48 @@ def _where(flag, a, b):
     return jax.tree.map(lambda x, y: jnp.where(flag, x, y), a, b)
 
 
+class Problem(NamedTuple):
+    """Sample k's optimisation problem and what the step needs around it."""
+
+    residual: Any  # p (n,) -> r (m,)
+    lower: jnp.ndarray
+    upper: jnp.ndarray
+    pparams: Any  # the predictor's weights after this sample's update
+    recurrent: Any  # its recurrent state at k
+    q_prev: jnp.ndarray  # q(k−1) (q(0) at k = 0)
+    ref: jnp.ndarray  # (H + 1, 3) q_r(k … k+H)
+    tau_ff: jnp.ndarray  # (H, 2) τ_ref(k … k+H−1)
+    rollout: Any  # p -> (residuals, poses (H, 3), torques (H, 2))
+
+
+def problem(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track: Track) -> Problem:
+    """Steps 1–2 of the module docstring and the cost of step 3: adapt, then pose sample k's problem."""
+    started = k > 0
+    H = cfg.horizon + cfg.coast
+    learned = cfg.predictor.learn(
+        state.pparams, state.recurrent, state.q_prev2, state.q_prev, state.tau_prev2, state.tau_prev, pose,
+        cfg.online_rate,
+    )  # fmt: skip
+    pparams = _where(started & (cfg.online_rate > 0), learned, state.pparams)
+    _, moved = cfg.predictor.one_step(
+        pparams, state.recurrent, state.q_prev2, state.q_prev, state.tau_prev2, state.tau_prev
+    )
+    recurrent = _where(started, moved, state.recurrent)
+    q_prev = jnp.where(started, state.q_prev, pose)
+    ref = jax.lax.dynamic_slice_in_dim(track.pose, k, H + 1)
+    v = jax.lax.dynamic_slice_in_dim(track.v, k, H + 1)
+    w = jax.lax.dynamic_slice_in_dim(track.w, k, H + 1)
+    tau_ff = ffw.sequence(state.ff, ref, state.ff_prev)
+    start = (recurrent, q_prev, pose, state.tau_prev)
+    e_prev = jnp.where(started, state.e_prev, frame_error(ref[0], pose))
+
+    def roll(p):
+        return rollout(cfg, p, pparams, start, ref, v, w, tau_ff, e_prev, state.p)
+
+    lower, upper = cfg.method.bounds(tau_ff)
+    return Problem(lambda p: roll(p)[0], lower, upper, pparams, recurrent, q_prev, ref, tau_ff, roll)
+
+
 def step(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track: Track) -> tuple[State, jnp.ndarray, dict]:
     """One sample of a predictive controller: pure, jit-compilable and vmap-able (see the module docstring).
 
@@ -185,47 +229,25 @@ def step(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track: Tr
     state, torques (2,), info
         ``info`` holds JAX scalars and small arrays: cost, predicted poses, gains.
     """
-    started = k > 0
-    H = cfg.horizon + cfg.coast
-    # 1. adapt the predictor on the newest measured pattern, move its recurrent state on
-    learned = cfg.predictor.learn(
-        state.pparams, state.recurrent, state.q_prev2, state.q_prev, state.tau_prev2, state.tau_prev, pose,
-        cfg.online_rate,
-    )  # fmt: skip
-    pparams = _where(started & (cfg.online_rate > 0), learned, state.pparams)
-    _, moved = cfg.predictor.one_step(
-        pparams, state.recurrent, state.q_prev2, state.q_prev, state.tau_prev2, state.tau_prev
-    )
-    recurrent = _where(started, moved, state.recurrent)
-    q_prev = jnp.where(started, state.q_prev, pose)
-    # 2. the reference window and its reference torques
-    ref = jax.lax.dynamic_slice_in_dim(track.pose, k, H + 1)
-    v = jax.lax.dynamic_slice_in_dim(track.v, k, H + 1)
-    w = jax.lax.dynamic_slice_in_dim(track.w, k, H + 1)
-    tau_ff = ffw.sequence(state.ff, ref, state.ff_prev)
-    # 3. predict and optimise
-    start = (recurrent, q_prev, pose, state.tau_prev)
-    e_prev = jnp.where(started, state.e_prev, frame_error(ref[0], pose))
-
-    def residual(p):
-        return rollout(cfg, p, pparams, start, ref, v, w, tau_ff, e_prev, state.p)[0]
-
-    lower, upper = cfg.method.bounds(tau_ff)
+    prob = problem(cfg, state, pose, k, track)
     if cfg.optimiser == "lm":
-        sol = levenberg_marquardt(residual, state.p, lower, upper, cfg.iterations)
+        sol = levenberg_marquardt(prob.residual, state.p, prob.lower, prob.upper, cfg.iterations)
     else:
-        sol = gradient_steps(residual, state.p, lower, upper, cfg.iterations, cfg.rate)
-    _, poses, taus = rollout(cfg, sol.p, pparams, start, ref, v, w, tau_ff, e_prev, state.p)
+        sol = gradient_steps(prob.residual, state.p, prob.lower, prob.upper, cfg.iterations, cfg.rate)
+    _, poses, taus = prob.rollout(sol.p)
     tau = taus[0]
-    # 4. adapt the feedforward network on this sample's term of its training error
+    ref, tau_ff = prob.ref, prob.tau_ff
     window = (track.pose[jnp.maximum(k - 1, 0)], ref[0], ref[1], state.ff_prev, track.tau_id[k], track.weight[k])
     ff = ffw.online_update(
-        cfg.predictor, pparams, recurrent, state.ff, window, jnp.asarray(cfg.error_scale), cfg.robot, cfg.ts,
-        cfg.ff_online_rate,
+        cfg.predictor, prob.pparams, prob.recurrent, state.ff, window, jnp.asarray(cfg.error_scale), cfg.robot,
+        cfg.ts, cfg.ff_online_rate,
     )  # fmt: skip
     ff = _where(cfg.ff_online_rate > 0, ff, state.ff)
     e_now = frame_error(ref[0], pose)
-    new = State(pparams, recurrent, q_prev, pose, state.tau_prev, tau, ff, tau_ff[0], cfg.method.shift(sol.p), e_now)
+    new = State(
+        prob.pparams, prob.recurrent, prob.q_prev, pose, state.tau_prev, tau, ff, tau_ff[0], cfg.method.shift(sol.p),
+        e_now,
+    )  # fmt: skip
     speeds = jax.vmap(mean_speeds, (0, 0, None))(jnp.vstack([pose[None], poses[:-1]]), poses, cfg.ts)
     info = {
         "cost": sol.cost,
@@ -235,13 +257,14 @@ def step(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track: Tr
         "tau_ref_left": tau_ff[0, 1],
         "predicted": poses[: cfg.horizon],
         "params": sol.p,
+        "error": e_now,
         "outside_envelope": jnp.any(jnp.abs(speeds[:, 0]) > cfg.envelope).astype(jnp.float64),
     }
     return new, tau, info
 
 
 @lru_cache(maxsize=32)
-def compiled_step(cfg: Config):
+def compiled_step(cfg: Config) -> Any:
     """`step` jit-compiled for ``cfg`` (built once per distinct configuration)."""
     return jax.jit(partial(step, cfg))
 

@@ -40,7 +40,7 @@ KINDS: dict[str, Kind] = {
 ControllerSettings = Annotated[Union[tuple(kind.settings for kind in KINDS.values())], Field(discriminator="kind")]
 """The ``[controller]`` table: one of the registered kinds' settings, chosen by ``kind``."""
 
-DEFAULT_KIND = "kanayama"
+DEFAULT_KIND = "neural"
 
 
 def needs_identifier(settings: Any) -> bool:

@@ -55,7 +55,14 @@ class IdentifierSettings(Settings):
         Free-run window of ``parallel = "windows"`` and of the validation,
         samples; at most half the shorter data set.
     train_samples, test_samples : int
-        Excitation lengths (1000 by default; the thesis used 125), 10 to 100 000.
+        Excitation lengths (3000 and 1000 by default; the thesis used 125), 10 to 100 000.
+    gate : float, optional
+        Retrain with the next seed (seed + 1000 i) while the test set's
+        one-step MSE (4.10) exceeds this, m² + rad² (8e-5; None: never).
+        Measured over seeds 0–9 of the default settings, the good trainings
+        give 3–5·10⁻⁵ and the three poor ones 8.5·10⁻⁵–3.4·10⁻⁴.
+    retrains : int
+        At most this many retrainings (2); the best (by test one-step MSE) is kept.
     seed : int, optional
         Seed of the weights, α, β and the training excitation (the test set
         uses seed + 1), 0 to 2³¹ − 2; default: the scenario's ``simulation.seed``.
@@ -78,9 +85,11 @@ class IdentifierSettings(Settings):
     parallel_mse: float = Field(0.0, ge=0)
     parallel_learning_rate: float | None = Field(None, gt=0, le=10)
     window: int = Field(5, ge=1, le=MAX_WINDOW)
-    train_samples: int = Field(1000, ge=10, le=MAX_SAMPLES)
+    train_samples: int = Field(3000, ge=10, le=MAX_SAMPLES)
     test_samples: int = Field(1000, ge=10, le=MAX_SAMPLES)
     seed: int | None = Field(None, ge=0, le=2**31 - 2)
+    gate: float | None = Field(8e-5, gt=0)
+    retrains: int = Field(2, ge=0, le=10)
     excitation: ExcitationSettings = Field(default_factory=ExcitationSettings)
 
     @model_validator(mode="after")

@@ -20,7 +20,7 @@ from cnpc.identify.parallel import train_parallel
 from cnpc.identify.patterns import Patterns
 from cnpc.identify.series import Progress, train_series
 from cnpc.identify.settings import IdentifierSettings
-from cnpc.identify.validate import evaluate
+from cnpc.identify.validate import envelope, evaluate
 from cnpc.nn.excitation import excite
 from cnpc.robot import Plant
 from cnpc.settings import non_finite_key
@@ -69,7 +69,7 @@ def train(
     seed: int,
     progress: Progress | None = None,
 ) -> tuple[Identifier, TrainingReport, dict[str, Patterns]]:
-    """Excite the plant, train both stages, validate on a fresh excitation.
+    """Excite the plant, train both stages, validate on a fresh excitation; retrain past the gate.
 
     Parameters
     ----------
@@ -84,7 +84,9 @@ def train(
     Returns
     -------
     identifier, report, data
-        ``data`` holds the ``"train"`` and ``"test"`` patterns.
+        ``data`` holds the ``"train"`` and ``"test"`` patterns.  The
+        identifier's ``meta`` records the seed used, the trainings tried
+        (``attempts``) and the data's ``envelope`` (`cnpc.identify.validate.envelope`).
 
     Raises
     ------
@@ -92,7 +94,34 @@ def train(
         If training diverged (non-finite weights or figures): lower the learning rates.
     """
     start = time.perf_counter()
-    seed = settings.seed if settings.seed is not None else seed
+    first = settings.seed if settings.seed is not None else seed
+    best, attempts = None, []
+    for attempt in range(settings.retrains + 1):
+        used = (first + 1000 * attempt) % (2**31 - 1)
+        result = _train_once(plant, settings, used, progress)
+        mse = result[1]["mse_one_step"]
+        attempts.append({"seed": used, "test_mse_one_step": mse})
+        if best is None or mse < best[1]["mse_one_step"]:
+            best = result
+        if settings.gate is None or mse <= settings.gate:
+            break
+    model, report_test, report_train, curves, data, used_seed, draw = best
+    wall = time.perf_counter() - start
+    report = TrainingReport(curves[0], curves[1], report_train, report_test, wall)
+    meta = {
+        "seed": used_seed,
+        "weight_draw": draw,
+        "attempts": attempts,
+        "envelope": envelope(data["train"], plant.sample_time),
+        "settings": settings.model_dump(mode="json"),
+        **report.summary(),
+    }
+    ident = Identifier(settings.posture_form, model, plant.sample_time, plant.robot, meta)
+    return ident, report, data
+
+
+def _train_once(plant: Plant, settings: IdentifierSettings, seed: int, progress: Progress | None) -> tuple:
+    """One training from ``seed``: (model, test figures, train figures, curves, data, seed, draw)."""
     form, ts = settings.posture_form, plant.sample_time
     train_data = Patterns.from_excitation(excite(plant, settings.train_samples, settings.excitation, seed))
     test_data = Patterns.from_excitation(excite(plant, settings.test_samples, settings.excitation, seed + 1))
@@ -112,8 +141,5 @@ def train(
     overflowed = non_finite_key({"train": report_train, "test": report_test}) is not None
     if overflowed or not report_train["mse_one_step"] < DIVERGED_MSE:
         raise IdentifierError("identifier training diverged (its predictions overflow): lower the learning rates")
-    wall = time.perf_counter() - start
-    report = TrainingReport(series_curve, parallel_curve, report_train, report_test, wall)
-    meta = {"seed": seed, "weight_draw": draw, "settings": settings.model_dump(mode="json"), **report.summary()}
-    ident = Identifier(form, model, ts, plant.robot, meta)
-    return ident, report, {"train": train_data, "test": test_data}
+    data = {"train": train_data, "test": test_data}
+    return model, report_test, report_train, (series_curve, parallel_curve), data, seed, draw

@@ -84,11 +84,21 @@ def evaluate(
     sample from the measured history), ``mse_free_run`` (4.10 of one free run
     over the whole set, the thesis's parallel configuration), and
     ``five_step_error_m`` (``{"median", "p95"}`` of the position error at the
-    window's last step).
+    window's last step) and ``speed_bands_m_per_s``, the same per band of the
+    speed at the window's start (≤ 0.3, 0.3–1, 1–2 m/s; `SPEED_BANDS`).
     """
     one_step, windows, free = predictions(form, ts, model, patterns, window)
     err = window_errors(windows, patterns)
     last = np.hypot(err[:, -1, 0], err[:, -1, 1])
+    speed = np.abs(pattern_speeds(patterns, ts)[: last.shape[0], 0])
+    bands = {}
+    for lo, hi in SPEED_BANDS:
+        inside = last[(speed >= lo) & (speed < hi)]
+        bands[f"{lo:g}-{hi:g}"] = {
+            "windows": int(inside.size),
+            "median": float(np.median(inside)) if inside.size else None,
+            "p95": float(np.percentile(inside, 95)) if inside.size else None,
+        }
     return {
         "mse_one_step": float(np.mean(np.sum((one_step - patterns.q_next) ** 2, axis=-1))),
         "mse_parallel": float(np.mean(np.sum(err**2, axis=-1))),
@@ -97,9 +107,29 @@ def evaluate(
             "median": float(np.median(last)),
             "p95": float(np.percentile(last, 95)),
         },
+        "speed_bands_m_per_s": bands,
         "window": window,
         "patterns": patterns.count,
     }
+
+
+SPEED_BANDS = ((0.0, 0.3), (0.3, 1.0), (1.0, 2.0))
+"""m/s: the bands of `evaluate`'s per-speed errors (by |v̂| at the window's start)."""
+
+
+def pattern_speeds(patterns: Patterns, ts: float) -> np.ndarray:
+    """The mean body speeds ``[v̂, ŵ]`` over the sample before each pattern, ``(K, 2)`` (m/s, rad/s)."""
+    d = patterns.q - patterns.q_prev
+    heading = patterns.q_prev[:, 2] + 0.5 * d[:, 2]
+    v = (d[:, 0] * np.cos(heading) + d[:, 1] * np.sin(heading)) / ts
+    return np.stack([v, d[:, 2] / ts], axis=-1)
+
+
+def envelope(patterns: Patterns, ts: float) -> dict[str, float]:
+    """Where the data went: the largest |v̂| (m/s), |ŵ| (rad/s) and distance from the start (m)."""
+    speeds = np.abs(pattern_speeds(patterns, ts))
+    reach = np.hypot(*(patterns.q[:, :2] - patterns.q[0, :2]).T)
+    return {"max_speed": float(speeds[:, 0].max()), "max_turn": float(speeds[:, 1].max()), "radius": float(reach.max())}
 
 
 def _count_word(n: int) -> str:

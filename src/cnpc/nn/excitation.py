@@ -35,9 +35,12 @@ class ExcitationSettings(Settings):
     ----------
     kind : {"setpoints", "aprbs", "prbs"}
     max_speed : float
-        Linear speed set-points are drawn in [−0.3 max_speed, max_speed], m/s (0.3).
+        Linear speed set-points are drawn in [−0.3 max_speed, max_speed], m/s
+        (1.5: the predictive controllers sprint past 1 m/s to close an initial
+        offset, and a model is only good where its data went; DESIGN.md
+        decision 13).
     max_turn : float
-        Angular speed set-points in ±max_turn, rad/s (1.0).
+        Angular speed set-points in ±max_turn, rad/s (2.0).
     hold : tuple of int
         A set-point (or an APRBS level) is held between hold[0] and hold[1] samples.
     gain : float
@@ -47,7 +50,7 @@ class ExcitationSettings(Settings):
     amplitude : float
         APRBS / PRBS wheel-torque amplitude, N m.
     radius : float
-        Beyond this distance from the start the set-points turn the robot back, m.
+        Beyond this distance from the start the set-points turn the robot back, m (4).
 
     Bounds (beyond them a value is meaningless for a small robot and is
     refused): max_speed ≤ 10 m/s, max_turn ≤ 100 rad/s, hold ≤ 10 000 samples,
@@ -55,13 +58,13 @@ class ExcitationSettings(Settings):
     """
 
     kind: Literal["setpoints", "aprbs", "prbs"] = "setpoints"
-    max_speed: float = Field(0.3, gt=0, le=10)
-    max_turn: float = Field(1.0, gt=0, le=100)
+    max_speed: float = Field(1.5, gt=0, le=10)
+    max_turn: float = Field(2.0, gt=0, le=100)
     hold: tuple[int, ...] = Field((2, 6), min_length=2, max_length=2)
     gain: float = Field(0.5, gt=0, le=1)
     dither: tuple[float, ...] = Field((0.01, 0.15), min_length=2, max_length=2)
     amplitude: float = Field(0.005, gt=0, le=100)
-    radius: float = Field(1.5, gt=0, le=1000)
+    radius: float = Field(4.0, gt=0, le=1000)
 
     @model_validator(mode="after")
     def _hold_range(self) -> ExcitationSettings:

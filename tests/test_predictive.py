@@ -1,0 +1,235 @@
+"""The predictive methodologies of chapter 5: gradients, the Lyapunov function, bounds, purity, the envelope."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cnpc._jax import jax, jnp
+from cnpc.control import adaptive, feedforward, methods, predictive
+from cnpc.control.optimiser import gradient_steps, levenberg_marquardt
+from cnpc.control.registry import build_controller
+from cnpc.identify import Identifier, IdentifierSettings, train
+from cnpc.pipeline import build_plant
+from cnpc.robot import RobotParams
+from cnpc.scenario import load_scenario
+from cnpc.simulate import simulate
+
+ROBOT = RobotParams()
+KINDS = ["neural", "pid", "inverse-dynamics"]
+SMALL = IdentifierSettings(
+    train_samples=300, test_samples=100, series_epochs=40, parallel_epochs=10, restarts=1, restart_epochs=5, gate=None
+)
+
+
+@pytest.fixture(scope="module")
+def identifier(tmp_path_factory) -> Identifier:
+    """A small identifier (seconds to train): enough for the maths, not for tracking figures."""
+    plant = build_plant(load_scenario({}))
+    ident, _, _ = train(plant, SMALL, 3)
+    return ident
+
+
+def _controller(identifier, kind, samples=20, trajectory="lemniscate", **settings):
+    scenario = load_scenario(
+        {
+            "controller": {"kind": kind, **settings},
+            "trajectory": {"kind": trajectory},
+            "simulation": {"samples": samples},
+        }
+    )
+    ctrl = build_controller(scenario.controller, scenario.robot, 0.5, None, identifier)
+    return scenario, ctrl
+
+
+def _problem(identifier, kind, k=3, **settings):
+    scenario, ctrl = _controller(identifier, kind, **settings)
+    ref = scenario.reference()
+    st = ctrl.reset(ref, scenario.initial_pose)
+    pose = np.asarray(scenario.initial_pose)
+    for i in range(k):  # a few real samples, so the memories are not at their start
+        new, _, _ = ctrl.step(st, pose + 0.01 * i, i)
+        st = {**st, "state": new["state"]}
+    pose = jnp.asarray(pose + 0.01 * k)
+    return st["cfg"], predictive.problem(st["cfg"], st["state"], pose, jnp.asarray(k), st["track"]), st
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_gradient_matches_finite_differences_of_the_cost(identifier, kind):
+    _, prob, st = _problem(identifier, kind)
+    p = st["state"].p + 0.01
+
+    def cost(x):
+        r = prob.residual(x)
+        return 0.5 * r @ r
+
+    grad = jax.grad(cost)(p)
+    J = jax.jacfwd(prob.residual)(p)
+    np.testing.assert_allclose(J.T @ prob.residual(p), grad, rtol=1e-9, atol=1e-12)  # what LM uses
+    h = 1e-6
+    for i in range(p.shape[0]):
+        e = jnp.zeros_like(p).at[i].set(h)
+        fd = (cost(p + e) - cost(p - e)) / (2 * h)
+        assert float(grad[i]) == pytest.approx(float(fd), rel=1e-4, abs=1e-6)
+
+
+def test_thesis_gradient_is_exact_for_one_step_and_not_for_five(identifier):
+    kw = {"coast": 0, "speed_weight": 0.0}
+    _, one_exact, st = _problem(identifier, "neural", k=0, horizon=1, **kw)
+    _, one_thesis, _ = _problem(identifier, "neural", k=0, horizon=1, gradient="thesis", **kw)
+    p = st["state"].p + 0.01
+    np.testing.assert_allclose(jax.jacfwd(one_thesis.residual)(p), jax.jacfwd(one_exact.residual)(p), atol=1e-10)
+    _, five_exact, st = _problem(identifier, "neural", k=0, horizon=5, **kw)
+    _, five_thesis, _ = _problem(identifier, "neural", k=0, horizon=5, gradient="thesis", **kw)
+    p = st["state"].p + 0.01
+    np.testing.assert_allclose(five_thesis.residual(p), five_exact.residual(p))  # same cost
+    exact, thesis = jax.jacfwd(five_exact.residual)(p), jax.jacfwd(five_thesis.residual)(p)
+    assert not np.allclose(exact, thesis)  # the dropped paths (decision 5)
+    # the thesis's blocks: pose i depends only on the torque just before it
+    pose_rows = thesis[:15].reshape(5, 3, 5, 2)
+    for i in range(5):
+        for j in range(5):
+            if i != j:
+                assert np.all(pose_rows[i, :, j, :] == 0.0)
+
+
+def test_levenberg_marquardt_is_monotone_and_projected():
+    def residual(p):
+        return jnp.array([10 * (p[1] - p[0] ** 2), 1 - p[0]])  # Rosenbrock
+
+    sol = levenberg_marquardt(residual, jnp.array([-1.2, 1.0]), jnp.array([-2.0, -2.0]), jnp.array([0.8, 2.0]), 50)
+    assert float(sol.cost) < float(sol.initial_cost)
+    np.testing.assert_allclose(sol.p, [0.8, 0.64], atol=2e-3)  # the constrained minimum sits on the bound
+    step = gradient_steps(residual, jnp.array([0.5, 0.5]), -jnp.ones(2) * 2, jnp.ones(2) * 2, 1, 1e-3)
+    r = residual(jnp.array([0.5, 0.5]))
+    expected = jnp.array([0.5, 0.5]) - 1e-3 * jax.jacfwd(residual)(jnp.array([0.5, 0.5])).T @ r
+    np.testing.assert_allclose(step.p, expected)
+
+
+def test_neural_bounds_keep_every_total_torque_within_the_limit():
+    method = methods.Neural(3, ROBOT.max_torque)
+    tau_ff = jnp.array([[0.2, -0.1], [0.0, 0.3], [-0.236, 0.1], [0.5, 0.5]])
+    lower, upper = method.bounds(tau_ff)
+    for p in (lower, upper):
+        total = tau_ff[:3] + p.reshape(3, 2)
+        np.testing.assert_allclose(np.abs(total), ROBOT.max_torque)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_torques_saturate_and_the_run_is_repeatable(identifier, kind):
+    scenario, ctrl = _controller(identifier, kind, samples=12)
+    plant = build_plant(scenario)
+    a = simulate(plant, ctrl, scenario.reference(), scenario.initial_pose)
+    b = simulate(plant, build_controller(scenario.controller, ROBOT, 0.5, None, identifier), scenario.reference(),
+                 scenario.initial_pose)  # fmt: skip
+    assert np.all(np.abs(a.torques) <= ROBOT.max_torque)
+    np.testing.assert_array_equal(a.torques, b.torques)  # bit for bit
+    np.testing.assert_array_equal(a.pose, b.pose)
+
+
+def test_the_pure_step_is_the_same_under_jit_and_vmap(identifier):
+    runs = []
+    for trajectory in ("lemniscate", "circle"):
+        scenario, ctrl = _controller(identifier, "neural", samples=16, trajectory=trajectory)
+        st = ctrl.reset(scenario.reference(), scenario.initial_pose)
+        runs.append((st, jnp.asarray(scenario.initial_pose)))
+    cfg = runs[0][0]["cfg"]
+    assert runs[1][0]["cfg"] == cfg  # one compiled step serves both
+    one_by_one = [predictive.step(cfg, st["state"], pose, jnp.asarray(0), st["track"]) for st, pose in runs]
+    jitted = [predictive.compiled_step(cfg)(st["state"], pose, jnp.asarray(0), st["track"]) for st, pose in runs]
+
+    def stack(*xs):
+        return jnp.stack(xs)
+
+    states = jax.tree.map(stack, *[st["state"] for st, _ in runs])
+    tracks = jax.tree.map(stack, *[st["track"] for st, _ in runs])
+    poses = jnp.stack([pose for _, pose in runs])
+    batched = jax.vmap(lambda s, q, t: predictive.step(cfg, s, q, jnp.asarray(0), t))(states, poses, tracks)
+    for i in range(2):
+        np.testing.assert_allclose(jitted[i][1], one_by_one[i][1], rtol=1e-9, atol=1e-12)  # XLA fuses differently
+        np.testing.assert_allclose(batched[1][i], jitted[i][1], rtol=1e-9, atol=1e-12)
+
+
+def _rk4(f, x, h):
+    k1 = f(x)
+    k2 = f(x + 0.5 * h * k1)
+    k3 = f(x + 0.5 * h * k2)
+    k4 = f(x + h * k3)
+    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def test_lyapunov_function_does_not_grow_along_5_219():
+    gains, v_r, w_r = (1.5, 25.0, 8.0), 0.2, 0.3
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        e = rng.uniform([-0.3, -0.3, -1.0], [0.3, 0.3, 1.0])
+        values = []
+        for _ in range(400):  # 4 s of (5.219) by RK4 steps of 10 ms
+            values.append(methods.lyapunov(e, gains[1]))
+            rate = methods.error_rate(e, v_r, w_r, gains)
+            # (5.221): dV/dt = −k_x e_x² − v_r (k_θ/k_y) sin² e_θ
+            dv = -gains[0] * e[0] ** 2 - v_r * gains[2] / gains[1] * np.sin(e[2]) ** 2
+            grad = np.array([e[0], e[1], np.sin(e[2]) / gains[1]])
+            assert grad @ rate == pytest.approx(dv, abs=1e-12)
+            e = _rk4(lambda x: methods.error_rate(x, v_r, w_r, gains), e, 0.01)
+        assert np.all(np.diff(values) <= 1e-12)
+        assert values[-1] < values[0]
+
+
+def test_pole_placement_is_5_232_and_the_default_gains_are_stable():
+    kx, ky, kt = methods.pole_placement(0.7, 2.0, 0.5, 0.2, 100.0)
+    z1 = -np.exp(-2 * 0.7 * 2.0 * 0.5)
+    z23 = -np.exp((-0.7 + 1j * np.sqrt(1 - 0.49)) * 2.0 * 0.5)
+    assert kx == kt == pytest.approx((z1 + 2 * z23.real + 3) / (0.5 * 1.2))
+    assert ky == pytest.approx(20.0)  # (5.235)
+    defaults = adaptive.InverseDynamicsSettings()
+    assert methods.loop_radius((defaults.kx, defaults.ky, defaults.ktheta), 0.2, 0.2, 0.5) < 1.0
+    assert methods.loop_radius((6.5, 25.0, 6.5), 0.2, 0.2, 0.5) > 1.0  # decision 12: k_x* ≈ 6.5 is unstable
+
+
+def test_inverse_dynamics_logs_its_lyapunov_function_and_keeps_gains_in_the_box(identifier):
+    scenario, ctrl = _controller(identifier, "inverse-dynamics", samples=12)
+    result = simulate(build_plant(scenario), ctrl, scenario.reference(), scenario.initial_pose)
+    cfg = ctrl.config(scenario.reference())
+    for i, key in enumerate(("k_x", "k_y", "k_theta")):
+        assert np.all(result.info[key] >= cfg.method.lower[i] - 1e-12)
+        assert np.all(result.info[key] <= cfg.method.upper[i] + 1e-12)
+    assert np.all(result.info["lyapunov"] >= 0)
+
+
+def test_envelope_is_recorded_and_read_back(identifier, tmp_path):
+    envelope = identifier.meta["envelope"]
+    assert 1.0 < envelope["max_speed"] < 2.0  # the default excitation's set-points reach 1.5 m/s
+    assert set(identifier.meta["test"]["speed_bands_m_per_s"]) == {"0-0.3", "0.3-1", "1-2"}
+    back = Identifier.load(identifier.save(tmp_path / "ident.npz"))
+    assert back.meta["envelope"] == envelope
+    _, ctrl = _controller(back, "neural")
+    assert ctrl.config(load_scenario({}).reference()).envelope == envelope["max_speed"]
+
+
+def test_the_gate_retrains_with_the_next_seed():
+    plant = build_plant(load_scenario({}))
+    ident, _, _ = train(plant, SMALL.model_copy(update={"gate": 1e-12, "retrains": 1}), 3)
+    attempts = ident.meta["attempts"]
+    assert [a["seed"] for a in attempts] == [3, 1003]
+    assert ident.meta["seed"] == min(attempts, key=lambda a: a["test_mse_one_step"])["seed"]
+
+
+def test_feedforward_recursion_fits_the_inverse_dynamics_of_a_circle(identifier):
+    scenario = load_scenario({"trajectory": {"kind": "circle"}, "simulation": {"samples": 30}})
+    ref = scenario.reference()
+    predictor, pparams = identifier_predictor(identifier)
+    ff, report = feedforward.train_feedforward(
+        predictor, pparams, ref.pose, ref.v, ref.w, ROBOT, 0.5, np.array([0.05, 0.05, 0.1]),
+        feedforward.FeedforwardSettings(indirect_iterations=0),
+    )  # fmt: skip
+    taus = np.asarray(feedforward.sequence(ff, jnp.asarray(ref.pose), jnp.zeros(2)))
+    target = feedforward.inverse_dynamics_torques(ref.v, ref.w, ROBOT, 0.5)[:-1]
+    assert np.abs(taus - target).max() < 0.01 * ROBOT.max_torque
+    assert report["fit_cost"] < 1e-3
+
+
+def identifier_predictor(identifier):
+    from cnpc.control.predictor import make_predictor
+
+    return make_predictor("identifier", identifier, ROBOT, 0.5)
