@@ -8,8 +8,11 @@ Targets (issue 2): one plant sample ≤ 50 µs and one 100-sample lemniscate run
 with ``kanayama`` ≤ 0.2 s, both after warm-up; the one-time jit compilation of
 the plant is measured apart (``test_plant_compile``), and so is ``cnpc run``
 end to end as a user waits for it.  ``test_controller_step`` times one
-step of Kanayama and of the NMPC peer (N = 5) in the same run, for their
-ratio; ``benchmarks/nmpc_step.py`` gives medians and p95 at N = 5 and 10.
+step of every controller (N = 5) in the same run, for their ratios;
+``benchmarks/nmpc_step.py`` gives medians and p95 at N = 5 and 10.  Issue 8:
+one predictive step at N = 5 with on-line adaptation ≤ 1 ms median, its
+compilation apart (``test_predictive_compile``), and ``cnpc run`` of the
+default scenario with a cached identifier ≤ 5 s.
 """
 
 from __future__ import annotations
@@ -45,28 +48,61 @@ def test_plant_compile(benchmark):
     benchmark.pedantic(compile_fresh, rounds=5, iterations=1)
 
 
-def test_lemniscate_run(benchmark):
-    scenario = cnpc.load_scenario("examples/lemniscate.toml")
+@pytest.mark.parametrize("kind", ["kanayama", "neural"])
+def test_lemniscate_run(benchmark, kind):
+    scenario = cnpc.load_scenario("examples/lemniscate.toml", [f"controller.kind={kind}"])
     cnpc.run(scenario)  # warm-up
     result = benchmark(cnpc.run, scenario)
     assert result.metrics["samples"] == 100
 
 
-@pytest.mark.parametrize("kind", ["kanayama", "nmpc"])
+def _identifier(scenario):
+    from cnpc.identify import load_or_train
+    from cnpc.pipeline import build_plant
+
+    return load_or_train(build_plant(scenario), scenario.identifier, scenario.simulation.seed)
+
+
+@pytest.mark.parametrize("kind", ["kanayama", "nmpc", "neural", "pid", "inverse-dynamics"])
 def test_controller_step(benchmark, kind):
-    """One controller step on the lemniscate at k = 10, from a state reached by a real run (NMPC: N = 5)."""
+    """One controller step on the lemniscate at k = 10, from a state reached by a real run (N = 5).
+
+    The predictive kinds adapt on-line (identifier and feedforward network)
+    in every step; their compilation is done by the warm-up run (and timed
+    apart in ``test_predictive_compile``).
+    """
     from cnpc.control.registry import build_controller
     from cnpc.pipeline import build_plant
     from cnpc.simulate import simulate
 
     scenario = cnpc.load_scenario({"controller": {"kind": kind}, "simulation": {"samples": 11}})
-    ctrl = build_controller(scenario.controller, scenario.robot, 0.5, scenario.simulation.disturbance)
+    ident = _identifier(scenario) if kind in ("neural", "pid", "inverse-dynamics") else None
+    ctrl = build_controller(scenario.controller, scenario.robot, 0.5, scenario.simulation.disturbance, ident)
     ref = scenario.reference()
     run = simulate(build_plant(scenario), ctrl, ref, scenario.initial_pose)
     state = ctrl.reset(ref, run.pose[0])
     for k in range(10):
         state, _, _ = ctrl.step(state, run.pose[k], k)
     benchmark(ctrl.step, state, run.pose[10], 10)
+
+
+def test_predictive_compile(benchmark):
+    """The one-time compilation of the neural methodology's step (N = 5), apart from the step itself."""
+    from functools import partial
+
+    from cnpc._jax import jax, jnp
+    from cnpc.control import predictive
+    from cnpc.control.registry import build_controller
+
+    scenario = cnpc.load_scenario({"simulation": {"samples": 11}})
+    ctrl = build_controller(scenario.controller, scenario.robot, 0.5, None, _identifier(scenario))
+    st = ctrl.reset(scenario.reference(), scenario.initial_pose)
+    args = (st["state"], jnp.asarray(scenario.initial_pose), jnp.asarray(0), st["track"])
+
+    def compile_once():
+        jax.jit(partial(predictive.step, st["cfg"])).lower(*args).compile()
+
+    benchmark.pedantic(compile_once, rounds=3, iterations=1)
 
 
 @pytest.mark.parametrize("method", ["pso", "spline", "shortest"])
@@ -84,12 +120,19 @@ def test_replan(benchmark, method):
 
 
 def test_cli_run_end_to_end(benchmark, tmp_path):
+    """``cnpc run`` of the default scenario (neural, N = 5) as a user waits for it, identifier cached.
+
+    The warm-up round trains and caches the identifier if this machine has
+    none, and fills JAX's compilation cache; the timed rounds are what every
+    later run costs (target ≤ 5 s).
+    """
+
     def cli():
         subprocess.run(
             [sys.executable, "-m", "cnpc", "run", "--out", str(tmp_path / "out")], check=True, capture_output=True
         )
 
-    benchmark.pedantic(cli, rounds=3, iterations=1)
+    benchmark.pedantic(cli, rounds=3, iterations=1, warmup_rounds=1)
 
 
 @pytest.fixture(scope="module")

@@ -2,7 +2,7 @@
 
 import cnpc
 
-scenario = cnpc.load_scenario("examples/square.toml", overrides=["controller.kx=2.0"])
+scenario = cnpc.load_scenario("examples/square.toml", overrides=["controller.horizon=3"])
 result = cnpc.run(scenario)
 print({axis: f"{value:.2e}" for axis, value in result.metrics["mse"].items()})
 result.save("results/square-api")

@@ -27,3 +27,14 @@ def _identifier_cache():
             yield
         finally:
             del os.environ["CNPC_CACHE_DIR"]
+
+
+@pytest.fixture(scope="session")
+def default_identifier(_identifier_cache):
+    """The default scenario's identifier from the session's cache (trained by the first test that needs it)."""
+    from cnpc.identify import load_or_train
+    from cnpc.pipeline import build_plant
+    from cnpc.scenario import load_scenario
+
+    scenario = load_scenario({})
+    return load_or_train(build_plant(scenario), scenario.identifier, scenario.simulation.seed)

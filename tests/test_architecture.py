@@ -78,7 +78,7 @@ def test_the_named_arrows_are_gone():
     assert not _imports(modules["control.base"]) & {"control.kanayama", "control.registry"}
     assert not _imports(modules["simulate"]) & {"plots", "output", "scenario", "folders"}
     importers = [m for m, p in modules.items() if "scenario" in _imports(p)]
-    assert "pipeline" in importers and set(importers) <= {"__init__", "cli", "pipeline"}  # all above it
+    assert "pipeline" in importers and set(importers) <= {"__init__", "cli", "pipeline", "experiments"}  # above it
     assert "simulate" not in _imports(modules["hardware.boebot"])
 
 

@@ -29,7 +29,17 @@ def test_run_default_scenario_writes_results(tmp_path):
 
 
 def test_run_example_with_override_and_out(tmp_path):
-    done = cnpc("run", str(EXAMPLES / "square.toml"), "--set", "controller.kx=2.0", "--out", "sq", cwd=tmp_path)
+    done = cnpc(
+        "run",
+        str(EXAMPLES / "square.toml"),
+        "--set",
+        "controller.kind=kanayama",
+        "--set",
+        "controller.kx=2.0",
+        "--out",
+        "sq",
+        cwd=tmp_path,
+    )
     assert done.returncode == 0, done.stderr
     assert "kx = 2.0" in (tmp_path / "sq" / "scenario.toml").read_text()
     assert "corners" in done.stdout

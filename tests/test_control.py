@@ -25,15 +25,18 @@ CONTROLLERS = [{"kind": kind} for kind in KINDS]  # every registered kind passes
 
 
 @pytest.fixture(params=CONTROLLERS, ids=lambda c: c["kind"])
-def scenario(request):
-    return load_scenario({"controller": request.param, "simulation": {"samples": 30}})
+def scenario(request, default_identifier):
+    scenario = load_scenario({"controller": request.param, "simulation": {"samples": 30}})
+    scenario._test_identifier = default_identifier
+    return scenario
 
 
 class TestControllerContract:
     """What the closed loop relies on; every controller kind must pass (cf. Gymnasium's check_env)."""
 
     def build(self, scenario) -> Controller:
-        return build_controller(scenario.controller, scenario.robot, scenario.simulation.sample_time)
+        sim = scenario.simulation
+        return build_controller(scenario.controller, scenario.robot, sim.sample_time, None, scenario._test_identifier)
 
     def test_is_a_controller(self, scenario):
         ctrl = self.build(scenario)

@@ -162,7 +162,12 @@ def test_program_is_well_formed_pbasic():
 
 
 def test_export_run_writes_program_table_and_plot(tmp_path):
-    run_dir = cnpc.run({"trajectory": {"kind": "square"}, "robot": {"limit_wheel_speed": True}}).save(tmp_path / "sq")
+    square = {
+        "trajectory": {"kind": "square"},
+        "robot": {"limit_wheel_speed": True},
+        "controller": {"kind": "kanayama"},
+    }
+    run_dir = cnpc.run(square).save(tmp_path / "sq")
     done = cnpc.export_boebot(run_dir)
     assert done.program == run_dir / "boebot.bs2"
     assert done.table.samples == 65 and done.table.clamped_count == 0

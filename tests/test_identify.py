@@ -35,6 +35,8 @@ FAST = {
     "series_epochs": 40,
     "parallel_epochs": 10,
     "restarts": 1,
+    "gate": None,  # a short training is poor by design; the gate's own test is in test_predictive
+    "excitation": {"max_speed": 0.3, "max_turn": 1.0, "radius": 1.5},  # the slow envelope FAST can learn
 }
 
 
@@ -198,7 +200,7 @@ def test_n_step_sensitivity_has_what_the_thesis_drops():
 
 
 def test_excitation_is_seeded_and_bounded():
-    settings = ExcitationSettings()
+    settings = ExcitationSettings(max_speed=0.3, max_turn=1.0, radius=1.5)
     a, b = excite(PLANT, 300, settings, seed=5), excite(PLANT, 300, settings, seed=5)
     np.testing.assert_array_equal(a.states, b.states)
     c = excite(PLANT, 300, settings, seed=6)
@@ -209,6 +211,9 @@ def test_excitation_is_seeded_and_bounded():
     for kind in ("aprbs", "prbs"):
         open_loop = excite(PLANT, 100, ExcitationSettings(kind=kind, amplitude=0.002), seed=1)
         assert np.max(np.abs(open_loop.torques)) <= 0.002
+    wide = excite(PLANT, 1000, ExcitationSettings(), seed=5)  # the default: where the controllers go
+    assert 1.0 < np.max(np.abs(wide.states[:, 3])) < 1.8 and np.max(np.abs(wide.states[:, 4])) < 2.6
+    assert np.max(np.hypot(wide.states[:, 0], wide.states[:, 1])) < 8.0  # radius 4 m, overshot at 1.5 m/s
     assert set(np.unique(np.abs(excite(PLANT, 50, ExcitationSettings(kind="prbs"), 1).torques))) == {0.005}
 
 

@@ -109,7 +109,7 @@ def test_levenberg_marquardt_is_monotone_and_projected():
 def test_neural_bounds_keep_every_total_torque_within_the_limit():
     method = methods.Neural(3, ROBOT.max_torque)
     tau_ff = jnp.array([[0.2, -0.1], [0.0, 0.3], [-0.236, 0.1], [0.5, 0.5]])
-    lower, upper = method.bounds(tau_ff)
+    lower, upper = method.bounds(tau_ff, jnp.zeros(6))
     for p in (lower, upper):
         total = tau_ff[:3] + p.reshape(3, 2)
         np.testing.assert_allclose(np.abs(total), ROBOT.max_torque)

@@ -32,6 +32,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import cnpc
+from cnpc.control.registry import needs_identifier
 from cnpc.errors import CnpcError
 from cnpc.identify import Identifier, IdentifierSettings, train
 from cnpc.output import load_metrics, read_trajectory
@@ -44,9 +45,11 @@ FUZZ = settings(
 REFUSAL_SECONDS = 2.0
 OUTCOMES: dict[str, Counter] = {}
 
-BASE = cnpc.load_scenario(
-    {"simulation": {"samples": 12}, "obstacles": [{"center": [5.0, 5.0], "size": [0.1, 0.1]}]}
-).resolved()
+# The fuzzed runs use the classical comparator: a predictive controller would train an identifier for
+# every fuzzed [identifier] table and compile a step for every fuzzed [controller] one (a minute each).
+# The predictive kinds' own settings are validated by the same schema code, and tested in test_predictive.
+QUICK = {"simulation": {"samples": 12}, "controller": {"kind": "kanayama"}}
+BASE = cnpc.load_scenario({**QUICK, "obstacles": [{"center": [5.0, 5.0], "size": [0.1, 0.1]}]}).resolved()
 WAYPOINTS = {"kind": "waypoints", "points": [[0.0, 0.0], [0.5, 0.0], [0.5, 0.5]], "speed": 0.125}
 SECTIONS = ("name", "robot", "simulation", "trajectory", "controller", "identifier", "obstacles")
 
@@ -141,6 +144,8 @@ def _assert_refusal(exc: CnpcError, keys: list[str] | None = None) -> None:
 def _run_to_folder(scenario: cnpc.Scenario, where: Path) -> str:
     if scenario.reference().samples * scenario.simulation.substeps > 200_000:
         return "accepted (too long to run here)"
+    if needs_identifier(scenario.controller) and scenario.identifier != IdentifierSettings():
+        return "accepted (would train an identifier)"
     try:
         result = cnpc.run(scenario)
         out = result.save(where / "out")
@@ -214,7 +219,7 @@ override_values = st.one_of(
 @given(st.lists(st.tuples(override_keys, override_values), min_size=1, max_size=3))
 def test_overrides_run_or_are_refused(pairs):
     overrides = [f"{k}={v}" for k, v in pairs]
-    _tally("overrides", _check_scenario({"simulation": {"samples": 12}}, None, overrides))
+    _tally("overrides", _check_scenario(QUICK, None, overrides))
 
 
 # ---------------------------------------------------------------- saved identifiers
@@ -292,7 +297,12 @@ def test_damaged_identifier_files_load_or_are_refused(identifier_file, damage, k
 
 @pytest.fixture(scope="module")
 def run_folder(tmp_path_factory):
-    scenario = {"trajectory": {"kind": "square"}, "simulation": {"samples": 20}, "robot": {"limit_wheel_speed": True}}
+    scenario = {
+        "trajectory": {"kind": "square"},
+        "simulation": {"samples": 20},
+        "robot": {"limit_wheel_speed": True},
+        "controller": {"kind": "kanayama"},
+    }
     return cnpc.run(scenario).save(tmp_path_factory.mktemp("run") / "sq")
 
 

@@ -18,7 +18,7 @@ def test_empty_scenario_is_the_thesis_lemniscate_case():
     assert s.simulation.sample_time == 0.5
     assert s.simulation.disturbance.amplitude == 0.01 and s.simulation.disturbance.frequency == 2.0
     assert s.robot.mass == 0.65 and s.robot.inertia == 0.36 and s.robot.max_torque == 0.236
-    assert s.controller.kind == "kanayama"
+    assert s.controller.kind == "neural" and s.controller.horizon == 5
     assert load_scenario(None) == s
 
 
@@ -104,7 +104,7 @@ BAD = [
     ({"trajectory": {"kind": "waypoints", "points": [[0, 0], [0, 0]]}}, "coincide"),
     ({"trajectory": {"kind": "lemniscate", "amplitude": [0.75, 0.0]}}, "trajectory.amplitude.1: must be > 0"),
     ({"controller": {"kind": "magic"}}, "controller.kind: unknown kind 'magic'"),
-    ({"controller": {"kx": -1.0}}, "controller.kx: must be > 0"),
+    ({"controller": {"kind": "kanayama", "kx": -1.0}}, "controller.kx: must be > 0"),
     ({"controller": {"Q": 0.1}}, "controller.Q: unknown key"),
     ({"obstacles": [{"center": [0.0, 0.0]}]}, "obstacles.0: a box needs both center and size"),
     ({"obstacles": [{"center": [0.0, 0.0], "size": [0.1, -0.1]}]}, "obstacles.0.size.1: must be > 0"),

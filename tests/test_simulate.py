@@ -22,32 +22,43 @@ def test_record_has_one_row_per_sample(results):
     assert r.pose.shape == (100, 3) and r.torques.shape == (100, 2) and r.speeds.shape == (100, 2)
     np.testing.assert_allclose(r.pose[0], [0.75, -0.25, np.pi / 2])
     np.testing.assert_allclose(r.speeds[0], 0.0)
-    assert set(r.info) >= {"v_command", "w_command"}
-    assert r.info["v_command"].shape == (100,)
+    assert set(r.info) >= {"cost", "predicted_x", "predicted_y", "tau_ref_right"}
+    assert r.info["cost"].shape == (100,)
 
 
-# Measured with the default Kanayama gains (kx 1.5, ky 25, kθ 8); bounds leave ~30 % headroom,
-# so a regression of the baseline fails here.  DESIGN.md's tuned Kanayama reference is beside each.
-EXPECTED_MSE = {
-    "lemniscate": (2.0e-4, 7.5e-4, 3.2e-3),  # measured 1.5e-4, 5.5e-4, 2.4e-3 (DESIGN: 2.2e-4, 6.0e-4, 4.7e-3)
-    "circle": (1.2e-4, 1.5e-3, 9.0e-4),  # measured 9.1e-5, 1.1e-3, 6.9e-4 (DESIGN: 1.1e-4, 1.1e-3, 6.8e-4)
-    "square": (7.0e-4, 1.3e-3, 1.5e-1),  # measured 5.1e-4, 9.3e-4, 1.1e-1 (DESIGN: 5.8e-4, 1.1e-3, 1.2e-1)
+# Issue 8's targets for the default (the neural methodology, N = 5, on the default identifier, seed 0):
+# (position MSE x + y, θ MSE, RMS of v − v_r after 10 s).  The lemniscate's are Table 5.1's best;
+# the circle's and square's twice exact-model NMPC's position, and the thesis's (circle) or this
+# plant's bound (square, DESIGN.md) for θ.
+TARGETS = {
+    "lemniscate": ((1.5e-4, 6.1e-4), 1.25e-3, 0.05),
+    "circle": (6.6e-4, 1.30e-3, 0.05),
+    "square": (1.56e-3, 3.0e-2, 0.1),
 }
+KANAYAMA_POSITION = {"lemniscate": 7.0e-4, "circle": 1.15e-3, "square": 1.44e-3}  # x + y, measured
 
 
-@pytest.mark.parametrize("kind", EXPECTED_MSE)
-def test_case_studies_track_within_the_baseline(results, kind):
+@pytest.mark.parametrize("kind", TARGETS)
+def test_case_studies_meet_the_chapter_5_targets(results, kind):
     m = results[kind].metrics
-    for axis, bound in zip(("x", "y", "theta"), EXPECTED_MSE[kind], strict=True):
-        assert m["mse"][axis] < bound, (kind, axis, m["mse"][axis])
+    position, theta, ringing = TARGETS[kind]
+    if isinstance(position, tuple):
+        assert m["mse"]["x"] <= position[0] and m["mse"]["y"] <= position[1], m["mse"]
+    else:
+        assert m["mse"]["x"] + m["mse"]["y"] <= position, m["mse"]
+    assert m["mse"]["x"] + m["mse"]["y"] < KANAYAMA_POSITION[kind]
+    assert m["mse"]["theta"] <= theta, m["mse"]
+    assert m["speed_error_rms"]["linear"] <= ringing, m["speed_error_rms"]
     assert m["peak"]["torque_right"] <= 0.236 and m["peak"]["torque_left"] <= 0.236
 
 
 def test_square_corners_are_reported(results):
     corners = results["square"].metrics["corners"]
     assert [c["t"] for c in corners] == [8.0, 16.0, 24.0]
-    # The heading jumps by π/2 in one sample: right after each corner the error is most of that.
-    assert all(c["theta_error_max"] > 1.0 for c in corners)
+    # The heading jumps by π/2 in one sample and no robot turns that fast: the predictive controller
+    # starts the turn before the corner, and its largest heading error is about a quarter of the jump.
+    assert all(0.2 < c["theta_error_max"] < 0.6 for c in corners)
+    assert all(c["position_error_max"] < 0.06 for c in corners)
     assert results["lemniscate"].metrics["corners"] == []  # a smooth curve has none
 
 

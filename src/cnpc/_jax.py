@@ -8,9 +8,28 @@ runs JAX in double precision (DESIGN.md, *Dependencies*).  Modules import
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 
+
+def default_cache_dir() -> Path:
+    """Where cnpc keeps what it computes once.
+
+    ``$CNPC_CACHE_DIR``, else ``$XDG_CACHE_HOME/cnpc``, else ``~/.cache/cnpc``.
+    """
+    if "CNPC_CACHE_DIR" in os.environ:
+        return Path(os.environ["CNPC_CACHE_DIR"])
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "cnpc"
+
+
 jax.config.update("jax_enable_x64", True)
+# Compiled programs are kept on disk beside the identifiers: a second run of a
+# scenario skips XLA's compilation of the controller step and the feedforward
+# training (measured: a 100-sample run from 9.8 s to 4.5 s).
+jax.config.update("jax_compilation_cache_dir", str(default_cache_dir() / "xla"))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 
 __all__ = ["jax", "jnp"]

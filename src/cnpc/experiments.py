@@ -193,6 +193,8 @@ def _label(controller: dict[str, Any]) -> str:
     n = controller.get("horizon")
     extras = [f"{k}={controller[k]}" for k in ("predictor", "optimiser", "cost", "gradient") if k in controller]
     extras = [e for e in extras if e not in ("predictor=identifier", "optimiser=lm", "cost=scaled", "gradient=exact")]
+    if controller.get("online_rate") == 0 and controller.get("predictor") != "model":
+        extras.append("no on-line adaptation")
     return controller["kind"] + (f" N={n}" if n is not None else "") + (f" ({', '.join(extras)})" if extras else "")
 
 

@@ -151,7 +151,8 @@ class InverseDynamicsSettings(PredictiveSettings):
 def _method(settings: PredictiveSettings, robot: RobotParams, ts: float, reference: Reference) -> Any:
     if isinstance(settings, PidSettings):
         gains = tuple(settings.initial_gains)
-        return methods.Pid(robot.max_torque, tuple(settings.error_scale), gains, settings.gain_limit)
+        scale = tuple(settings.error_scale)
+        return methods.Pid(robot.max_torque, scale, gains, settings.gain_limit)
     if isinstance(settings, InverseDynamicsSettings):
         v_r = float(np.median(np.abs(reference.v)))
         w_r = float(np.median(np.abs(reference.w)))

@@ -76,7 +76,7 @@ class Neural:
     def initial(self) -> np.ndarray:
         return np.zeros(self.size())
 
-    def bounds(self, tau_ff: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+    def bounds(self, tau_ff: jnp.ndarray, p_last: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
         """The box that keeps every total torque τ_ref + τ_fb within ±max_torque."""
         t = self.max_torque
         return (-t - tau_ff[: self.horizon]).ravel(), (t - tau_ff[: self.horizon]).ravel()
@@ -104,7 +104,7 @@ class Pid:
     def initial(self) -> np.ndarray:
         return np.tile(np.asarray(self.initial_gains, dtype=float), 3)
 
-    def bounds(self, tau_ff: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+    def bounds(self, tau_ff: jnp.ndarray, p_last: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
         return -jnp.full(9, self.gain_limit), jnp.full(9, self.gain_limit)
 
     def feedback(self, p: jnp.ndarray, i: int, ctx: Context, carry: Any) -> tuple[jnp.ndarray, Any]:
@@ -136,7 +136,7 @@ class InverseDynamics:
     def initial(self) -> np.ndarray:
         return np.zeros(3)
 
-    def bounds(self, tau_ff: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+    def bounds(self, tau_ff: jnp.ndarray, p_last: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
         k = jnp.asarray(self.gains)
         return jnp.asarray(self.lower) - k, jnp.asarray(self.upper) - k
 

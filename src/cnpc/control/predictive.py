@@ -205,7 +205,7 @@ def problem(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track:
     def roll(p):
         return rollout(cfg, p, pparams, start, ref, v, w, tau_ff, e_prev, state.p)
 
-    lower, upper = cfg.method.bounds(tau_ff)
+    lower, upper = cfg.method.bounds(tau_ff, state.p)
     return Problem(lambda p: roll(p)[0], lower, upper, pparams, recurrent, q_prev, ref, tau_ff, roll)
 
 

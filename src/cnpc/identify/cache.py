@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from pathlib import Path
 
+from cnpc._jax import default_cache_dir
 from cnpc.identify.model import FILE_VERSION, Identifier
 from cnpc.identify.series import Progress
 from cnpc.identify.settings import IdentifierSettings
@@ -26,14 +26,6 @@ def cache_key(plant: Plant, settings: IdentifierSettings, seed: int) -> str:
         "seed": settings.seed if settings.seed is not None else seed,
     }
     return hashlib.sha256(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:20]
-
-
-def default_cache_dir() -> Path:
-    """``$CNPC_CACHE_DIR``, else ``$XDG_CACHE_HOME/cnpc``, else ``~/.cache/cnpc``."""
-    if "CNPC_CACHE_DIR" in os.environ:
-        return Path(os.environ["CNPC_CACHE_DIR"])
-    base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
-    return base / "cnpc"
 
 
 def cache_path(plant: Plant, settings: IdentifierSettings, seed: int, cache_dir: Path | None = None) -> Path:

@@ -61,7 +61,9 @@ class OnlineLearner:
     thesis's formula (5.46–5.48, 5.81–5.86), which for the one-step map is the
     exact derivative (`tests/test_identify.py` checks it against autodiff and
     finite differences); the exact N-step sensitivity is `posture.rollout_jacobian`.
-    No controller calls it yet: the predictive controllers of chapter 5 will.
+    The predictive controllers adapt their identifier with the JAX update
+    (`cnpc.control.predictor.IdentifierPredictor.learn`) inside their
+    jit-compiled step, where it costs no dispatch of its own.
 
     Parameters
     ----------
