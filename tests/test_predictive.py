@@ -204,7 +204,7 @@ def test_envelope_is_recorded_and_read_back(identifier, tmp_path):
     back = Identifier.load(identifier.save(tmp_path / "ident.npz"))
     assert back.meta["envelope"] == envelope
     _, ctrl = _controller(back, "neural")
-    assert ctrl.config(load_scenario({}).reference()).envelope == envelope["max_speed"]
+    assert ctrl.config(load_scenario({}).reference()).envelope == (envelope["max_speed"], envelope["max_turn"])
 
 
 def test_the_gate_retrains_with_the_next_seed():

@@ -59,6 +59,10 @@ class PredictiveSettings(Settings):
         η of the thesis's rule (0.1).
     online_rate : float
         On-line learning rate of the identifier (0.005; 0 freezes it).
+    envelope_weight : float
+        Weight of the penalty on predicted mean speeds beyond the identifier's
+        data (its recorded ``envelope``), in the speed term's units (10;
+        DESIGN.md decision 13).  Inactive where the data cover the motion.
     position_scale, angle_scale : float
         ℓ (m) and α (rad) of the scaled cost (0.05, 0.1).
     feedforward : FeedforwardSettings
@@ -76,6 +80,7 @@ class PredictiveSettings(Settings):
     speed_weight: float = Field(0.1, ge=0, le=1e6)
     rate: float = Field(0.1, gt=0, le=1e3)
     online_rate: float = Field(0.005, ge=0, le=1)
+    envelope_weight: float = Field(10.0, ge=0, le=1e6)
     position_scale: float = Field(0.05, gt=0, le=100)
     angle_scale: float = Field(0.1, gt=0, le=10)
     feedforward: ffw.FeedforwardSettings = Field(default_factory=ffw.FeedforwardSettings)
@@ -197,9 +202,10 @@ class PredictiveController:
         s = self.settings
         predictor, _ = make_predictor(s.predictor, self.identifier, self.robot, self.sample_time)
         q, r = s.weights
-        envelope = math.inf
+        envelope = (math.inf, math.inf)
         if self.identifier is not None:
-            envelope = float(self.identifier.meta.get("envelope", {}).get("max_speed", math.inf))
+            data = self.identifier.meta.get("envelope", {})
+            envelope = (float(data.get("max_speed", math.inf)), float(data.get("max_turn", math.inf)))
         return predictive.Config(
             method=_method(s, self.robot, self.sample_time, reference),
             predictor=predictor,
@@ -222,6 +228,7 @@ class PredictiveController:
             error_scale=(s.position_scale, s.position_scale, s.angle_scale),
             speed_scale=(s.position_scale, 2 * s.angle_scale),
             envelope=envelope,
+            envelope_weight=s.envelope_weight,
         )
 
     def reset(self, reference: Reference, initial_pose: np.ndarray) -> dict[str, Any]:

@@ -110,7 +110,8 @@ class Config:
     ts: float
     error_scale: tuple[float, float, float]
     speed_scale: tuple[float, float]
-    envelope: float  # the predictor's speed envelope, m/s (inf: none)
+    envelope: tuple[float, float]  # the predictor's data envelope |v̄|, |ω̄| (m/s, rad/s; inf: none)
+    envelope_weight: float
 
 
 def mean_speeds(q0: jnp.ndarray, q1: jnp.ndarray, ts: float) -> jnp.ndarray:
@@ -134,7 +135,7 @@ def rollout(
     """The residuals of J under decision vector p, the predicted poses ``(H, 3)`` and torques ``(H, 2)``."""
     s, qp, q, tp = start
     carry = e_prev
-    pose_res, torque_res, speed_res, poses, taus = [], [], [], [], []
+    pose_res, torque_res, speed_res, envelope_res, poses, taus = [], [], [], [], [], []
     for i in range(cfg.horizon + cfg.coast):
         ctx = Context(qp, q, tp, ref[i], v[i], w[i], v[i + 1], w[i + 1])
         if i < cfg.horizon:
@@ -149,15 +150,21 @@ def rollout(
             q_next, s = _thesis_step(cfg, pparams, s, qp, q, tp, tau)
         e = frame_error(ref[i + 1], q_next)
         pose_res.append(e / jnp.asarray(cfg.error_scale) if cfg.scaled else e)
+        mean = mean_speeds(q, q_next, cfg.ts)
         if cfg.speed_weight > 0:
-            dv = mean_speeds(q, q_next, cfg.ts) - mean_speeds(ref[i], ref[i + 1], cfg.ts)
+            dv = mean - mean_speeds(ref[i], ref[i + 1], cfg.ts)
             speed_res.append(dv / jnp.asarray(cfg.speed_scale))
+        if np.isfinite(cfg.envelope[0]):  # decision 13: predictions beyond the data are not to be relied on
+            beyond = jnp.maximum(jnp.abs(mean) - jnp.asarray(cfg.envelope), 0.0)
+            envelope_res.append(beyond / jnp.asarray(cfg.speed_scale))
         poses.append(q_next)
         taus.append(tau)
         qp, q, tp = q, q_next, tau
     parts = [np.sqrt(cfg.q) * jnp.concatenate(pose_res), np.sqrt(cfg.r) * jnp.concatenate(torque_res)]
     if speed_res:
         parts.append(np.sqrt(cfg.speed_weight) * jnp.concatenate(speed_res))
+    if envelope_res:
+        parts.append(np.sqrt(cfg.envelope_weight) * jnp.concatenate(envelope_res))
     if cfg.smoothing > 0:
         parts.append(np.sqrt(cfg.smoothing) * (p - p_last))
     return jnp.concatenate(parts), jnp.stack(poses), jnp.stack(taus)
@@ -258,7 +265,7 @@ def step(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track: Tr
         "predicted": poses[: cfg.horizon],
         "params": sol.p,
         "error": e_now,
-        "outside_envelope": jnp.any(jnp.abs(speeds[:, 0]) > cfg.envelope).astype(jnp.float64),
+        "outside_envelope": jnp.any(jnp.abs(speeds) > jnp.asarray(cfg.envelope)).astype(jnp.float64),
     }
     return new, tau, info
 
