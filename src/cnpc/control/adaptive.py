@@ -113,10 +113,18 @@ class PidSettings(PredictiveSettings):
         Kp, Ki, Kd at the start, the same for x, y and θ (1, 0.1, 0.2, §5.4).
     gain_limit : float
         Every gain stays within ±gain_limit (100).
+    anchor : float
+        Weight of ``‖p − p₀‖²`` in the cost, the gains' distance from their
+        initial values (10).  Without it the gains that minimise each
+        sample's cost wander to extremes where the law, applied to the next
+        sample's errors, saturates both wheels: on the square (and the
+        lemniscate at N = 1) the robot ran away at 20–80 m/s.
+    error_scale : tuple of float
+        The errors are divided by these before the law (m, m, rad; 1, 1, 1).
     """
 
     kind: Literal["pid"] = "pid"
-    smoothing: float = Field(1.0, ge=0, le=1e6)
+    anchor: float = Field(10.0, ge=0, le=1e6)
     error_scale: tuple[float, ...] = Field((1.0, 1.0, 1.0), min_length=3, max_length=3)
     initial_gains: tuple[float, ...] = Field((1.0, 0.1, 0.2), min_length=3, max_length=3)
     gain_limit: float = Field(100.0, gt=0, le=1e6)
@@ -135,6 +143,8 @@ class InverseDynamicsSettings(PredictiveSettings):
         k* (1/s, 1/m², 1/m); the defaults are the Kanayama comparator's tuned gains.
     xi, wn, sigma : float
         Damping, natural frequency (rad/s) and schedule gain of the placement.
+    smoothing : float
+        Weight of ``‖Δk − Δk(k−1)‖²`` in the cost (1).
     gain_range : tuple of float
         The corrected gains k* + Δk stay within [gain_range[0] k*, gain_range[1] k*],
         the upper end lowered until the sampled linearised loop is stable
@@ -215,6 +225,7 @@ class PredictiveController:
             r=r,
             speed_weight=s.speed_weight if s.scaled else 0.0,
             smoothing=getattr(s, "smoothing", 0.0),
+            anchor=getattr(s, "anchor", 0.0),
             scaled=s.scaled,
             exact=s.gradient == "exact",
             optimiser=s.optimiser,

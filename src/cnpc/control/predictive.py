@@ -98,6 +98,7 @@ class Config:
     r: float
     speed_weight: float
     smoothing: float  # weight on the change of a methodology's gains from the last sample
+    anchor: float  # weight on their distance from the initial gains
     scaled: bool
     exact: bool
     optimiser: str
@@ -167,6 +168,8 @@ def rollout(
         parts.append(np.sqrt(cfg.envelope_weight) * jnp.concatenate(envelope_res))
     if cfg.smoothing > 0:
         parts.append(np.sqrt(cfg.smoothing) * (p - p_last))
+    if cfg.anchor > 0:
+        parts.append(np.sqrt(cfg.anchor) * (p - jnp.asarray(cfg.method.initial())))
     return jnp.concatenate(parts), jnp.stack(poses), jnp.stack(taus)
 
 
