@@ -145,7 +145,8 @@ def test_a_users_file_in_a_results_folder_is_kept(tmp_path):
 
 
 def test_a_run_folder_with_its_export_is_still_cnpcs(tmp_path):
-    out = cnpc.run({"simulation": {"samples": 8}, "robot": {"limit_wheel_speed": True}}).save(tmp_path / "run")
+    scenario = {"simulation": {"samples": 8}, "robot": {"limit_wheel_speed": True}, "controller": {"kind": "kanayama"}}
+    out = cnpc.run(scenario).save(tmp_path / "run")
     cnpc.export_boebot(out)
     check_target(out)  # the export's files are in the manifest: the folder may be replaced
     (out / "boebot.csv").write_text("edited\n")

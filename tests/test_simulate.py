@@ -68,13 +68,16 @@ def test_runs_repeat_exactly():
 
 
 def test_disturbance_off_changes_the_run():
-    on = cnpc.run({"simulation": {"samples": 20}})
-    off = cnpc.run({"simulation": {"samples": 20, "disturbance": {"amplitude": 0.0}}})
+    # The comparator: a predictive controller would train a second identifier for the undisturbed plant.
+    on = cnpc.run({"simulation": {"samples": 20}, "controller": {"kind": "kanayama"}})
+    off = cnpc.run(
+        {"simulation": {"samples": 20, "disturbance": {"amplitude": 0.0}}, "controller": {"kind": "kanayama"}}
+    )
     assert not np.allclose(on.pose, off.pose)
 
 
 def test_wheel_speed_limit_is_respected_in_a_run():
-    r = cnpc.run({"robot": {"limit_wheel_speed": True}})
+    r = cnpc.run({"robot": {"limit_wheel_speed": True}, "controller": {"kind": "kanayama"}})
     assert r.metrics["peak"]["wheel_speed"] <= 0.165 + 1e-9
 
 

@@ -180,8 +180,12 @@ def corner_weights(samples: int, corners: tuple[int, ...]) -> np.ndarray:
     return weight
 
 
-@partial(jax.jit, static_argnums=(0, 7, 8, 9, 10))
-def _train(predictor, pparams, ff0, pose, targets, weight, scale, fit_iterations, indirect_iterations, robot, ts):
+CHUNK = 5
+"""LM iterations per compiled call of the off-line training: between calls Python runs, so Ctrl-C is
+honoured within a few iterations even on a long reference (one XLA call cannot be interrupted)."""
+
+
+def _unflatten(ff0: Feedforward) -> tuple[jnp.ndarray, Any]:
     leaves, tree = jax.tree.flatten(ff0.params)
     sizes = [leaf.size for leaf in leaves]
     shapes = [leaf.shape for leaf in leaves]
@@ -190,21 +194,52 @@ def _train(predictor, pparams, ff0, pose, targets, weight, scale, fit_iterations
         parts = jnp.split(flat, np.cumsum(sizes)[:-1])
         return ff0._replace(params=jax.tree.unflatten(tree, [p.reshape(s) for p, s in zip(parts, shapes, strict=True)]))
 
-    tmax = ff0.in_std[-1]
+    return jnp.concatenate([leaf.ravel() for leaf in leaves]), unflat
 
+
+def _stage_residual(stage, predictor, pparams, unflat, pose, targets, weight, scale, robot, ts):
     def fit(flat):
-        return ((sequence(unflat(flat), pose, jnp.zeros(2)) - targets[:-1]) / tmax).ravel()
+        ff = unflat(flat)
+        return ((sequence(ff, pose, jnp.zeros(2)) - targets[:-1]) / ff.in_std[-1]).ravel()
 
     def indirect(flat):
         return indirect_residuals(predictor, pparams, unflat(flat), (pose, targets, weight), scale, robot, ts)
 
-    flat0 = jnp.concatenate([leaf.ravel() for leaf in leaves])
-    big = jnp.full_like(flat0, 1e3)
-    stage1 = levenberg_marquardt(fit, flat0, -big, big, fit_iterations)
-    start = indirect(stage1.p)
-    stage2 = levenberg_marquardt(indirect, stage1.p, -big, big, max(indirect_iterations, 1))
-    flat = stage2.p if indirect_iterations > 0 else stage1.p
-    return unflat(flat), stage1.cost, 0.5 * start @ start, 0.5 * jnp.sum(indirect(flat) ** 2)
+    return fit if stage == "fit" else indirect
+
+
+@partial(jax.jit, static_argnums=(0, 1, 9, 10, 11))
+def _chunk(stage, predictor, pparams, ff0, flat, damping, pose, targets, weight, robot, ts, iterations, scale):
+    _, unflat = _unflatten(ff0)
+    residual = _stage_residual(stage, predictor, pparams, unflat, pose, targets, weight, scale, robot, ts)
+    big = jnp.full_like(flat, 1e3)
+    return levenberg_marquardt(residual, flat, -big, big, iterations, damping)
+
+
+@partial(jax.jit, static_argnums=(0, 1, 8, 9))
+def _cost(stage, predictor, pparams, ff0, flat, pose, targets, weight, robot, ts, scale):
+    _, unflat = _unflatten(ff0)
+    r = _stage_residual(stage, predictor, pparams, unflat, pose, targets, weight, scale, robot, ts)(flat)
+    return 0.5 * r @ r
+
+
+def _train(predictor, pparams, ff0, pose, targets, weight, scale, fit_iterations, indirect_iterations, robot, ts):
+    """Both stages, CHUNK iterations a compiled call: (network, fit cost, E before and after stage 2)."""
+    flat, unflat = _unflatten(ff0)
+    costs = {}
+    for stage, iterations in (("fit", fit_iterations), ("indirect", indirect_iterations)):
+        if stage == "indirect":
+            costs["before"] = _cost(stage, predictor, pparams, ff0, flat, pose, targets, weight, robot, ts, scale)
+        damping = jnp.asarray(1e-2)
+        done = 0
+        while done < iterations:
+            n = min(CHUNK, iterations - done)
+            sol = _chunk(stage, predictor, pparams, ff0, flat, damping, pose, targets, weight, robot, ts, n, scale)
+            flat, damping, done = sol.p, sol.damping, done + n
+        if stage == "fit":
+            costs["fit"] = _cost(stage, predictor, pparams, ff0, flat, pose, targets, weight, robot, ts, scale)
+    after = _cost("indirect", predictor, pparams, ff0, flat, pose, targets, weight, robot, ts, scale)
+    return unflat(flat), costs["fit"], costs["before"], after
 
 
 def train_feedforward(

@@ -40,6 +40,7 @@ class Solution(NamedTuple):
     cost: jnp.ndarray  # J at p
     initial_cost: jnp.ndarray  # J at the warm start
     accepted: jnp.ndarray  # steps kept (LM) or taken (thesis rule)
+    damping: jnp.ndarray  # λ after the last step (LM; a later call can go on from it)
 
 
 def _with_jacobian(residual: Callable) -> Callable:
@@ -58,7 +59,7 @@ def levenberg_marquardt(
     lower: jnp.ndarray,
     upper: jnp.ndarray,
     iterations: int,
-    damping: float = 1e-2,
+    damping: float | jnp.ndarray = 1e-2,
 ) -> Solution:
     """Projected, monotone Levenberg–Marquardt on ``½‖residual(p)‖²`` from ``p0``.
 
@@ -100,8 +101,8 @@ def levenberg_marquardt(
             accepted + ok.astype(jnp.int32),
         )
 
-    p, cost, _, accepted = jax.lax.fori_loop(0, iterations, body, (p0, c0, jnp.asarray(damping), jnp.asarray(0)))
-    return Solution(p, cost, c0, accepted)
+    p, cost, lam, accepted = jax.lax.fori_loop(0, iterations, body, (p0, c0, jnp.asarray(damping), jnp.asarray(0)))
+    return Solution(p, cost, c0, accepted, lam)
 
 
 def gradient_steps(
@@ -130,4 +131,4 @@ def gradient_steps(
 
     p = jax.lax.fori_loop(0, iterations, body, p0)
     r = residual(p)
-    return Solution(p, 0.5 * r @ r, 0.5 * r0 @ r0, jnp.asarray(iterations))
+    return Solution(p, 0.5 * r @ r, 0.5 * r0 @ r0, jnp.asarray(iterations), jnp.asarray(0.0))
