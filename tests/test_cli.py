@@ -22,7 +22,7 @@ def test_run_default_scenario_writes_results(tmp_path):
     out = tmp_path / "results" / "lemniscate"
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["samples"] == 100
-    assert len(list((out / "plots").glob("*.png"))) == 4
+    assert len(list((out / "plots").glob("*.png"))) == 5  # path, errors, torques, speeds, tuning
     assert "results in" in done.stdout
     shown = cnpc("show", str(out), cwd=tmp_path)
     assert shown.returncode == 0 and "mse_steady" in shown.stdout

@@ -95,7 +95,8 @@ def test_csv_has_the_documented_columns(results, tmp_path):
 def test_save_writes_a_complete_folder_and_replaces_only_its_own(results, tmp_path):
     out = results["square"].save(tmp_path / "square")
     assert {p.name for p in out.iterdir()} == {".cnpc.json", "metrics.json", "trajectory.csv", "scenario.toml", "plots"}
-    assert {p.name for p in (out / "plots").iterdir()} == {"path.png", "errors.png", "torques.png", "speeds.png"}
+    plots = {p.name for p in (out / "plots").iterdir()}
+    assert plots == {"path.png", "errors.png", "torques.png", "speeds.png", "tuning.png"}  # a predictive run
     metrics = json.loads((out / "metrics.json").read_text())
     for key in ("samples", "mse", "mse_all", "mse_steady", "max_abs_error", "peak", "obstacles", "path_length"):
         assert key in metrics
@@ -124,8 +125,20 @@ def test_a_failed_write_leaves_nothing(tmp_path):
 
 def test_plots_are_figures(results):
     figures = results["lemniscate"].plot()
-    assert set(figures) == {"path", "errors", "torques", "speeds"}
+    assert set(figures) == {"path", "errors", "torques", "speeds", "tuning"}
     assert figures["path"].axes[0].get_xlabel() == "x (m)"
+    kanayama = cnpc.run({"simulation": {"samples": 10}, "controller": {"kind": "kanayama"}}).plot()
+    assert set(kanayama) == {"path", "errors", "torques", "speeds"}
+
+
+def test_tuned_gains_are_plotted(default_identifier):
+    from cnpc.plots import plot_tuning
+
+    result = cnpc.run({"simulation": {"samples": 12}, "controller": {"kind": "pid"}})
+    top, bottom = plot_tuning(result)
+    assert len(top.lines) == 9  # Kp, Ki, Kd for x, y, θ (Figs. 5.23–5.24)
+    np.testing.assert_allclose(top.lines[0].get_ydata(), result.info["kp_x"])
+    assert len(bottom.lines) == 2
 
 
 def test_obstacles_are_measured():

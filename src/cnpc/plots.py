@@ -213,14 +213,53 @@ def plot_identifier(
     return fig
 
 
+TUNED = {
+    "pid": [f"k{term}_{axis}" for axis in ("x", "y", "theta") for term in "pid"],
+    "inverse-dynamics": ["k_x", "k_y", "k_theta"],
+}
+"""The tuned parameters a predictive methodology records, by controller (Figs. 5.23–5.24, 5.31)."""
+
+
+def plot_tuning(result: RunResult, axes: tuple[Axes, Axes] | None = None) -> tuple[Axes, Axes]:
+    """A predictive run's tuned gains against time (top) and its cost before and after each sample's solve.
+
+    The PID's nine gains (Figs. 5.23–5.24) or the inverse-dynamics gains k* + Δk (Fig. 5.31); the neural
+    methodology tunes torques, not gains, and shows only the cost.
+    """
+    if axes is None:
+        axes = Figure(figsize=(6.0, 5.0), layout="constrained").subplots(2, 1, sharex=True)
+    top, bottom = axes
+    for key in TUNED.get(result.controller, []):
+        if key in result.info:
+            top.plot(result.t, result.info[key], label=key)
+    if "lyapunov" in result.info:
+        top.plot(result.t, result.info["lyapunov"], "--", color="black", label="V (5.217)")
+    top.set_title(f"{result.reference.name}: tuned parameters ({result.controller})")
+    top.grid(True, alpha=0.3)
+    if top.lines:
+        top.legend(fontsize="x-small", ncol=3)
+    bottom.semilogy(result.t, np.maximum(result.info["cost_start"], 1e-12), label="J at the warm start")
+    bottom.semilogy(result.t, np.maximum(result.info["cost"], 1e-12), label="J after the solve")
+    bottom.set_xlabel("t (s)")
+    bottom.set_ylabel("cost")
+    bottom.grid(True, alpha=0.3)
+    bottom.legend(fontsize="small")
+    return top, bottom
+
+
 def plot_run(result: RunResult, directory: str | Path | None = None) -> dict[str, Figure]:
-    """The standard figures of a run, by name; saved as ``<name>.png`` in ``directory`` if given."""
+    """The standard figures of a run, by name; saved as ``<name>.png`` in ``directory`` if given.
+
+    A predictive run adds ``tuning`` (`plot_tuning`).
+    """
     figures = {
         "path": plot_path(result).figure,
         "errors": plot_errors(result).figure,
         "torques": plot_torques(result).figure,
         "speeds": plot_speeds(result)[0].figure,
     }
+    if "cost" in result.info and "cost_start" in result.info:
+        figures["tuning"] = plot_tuning(result)[0].figure
     if directory is not None:
         out = Path(directory)
         out.mkdir(parents=True, exist_ok=True)
