@@ -233,3 +233,18 @@ def identifier_predictor(identifier):
     from cnpc.control.predictor import make_predictor
 
     return make_predictor("identifier", identifier, ROBOT, 0.5)
+
+
+def test_the_feedforward_network_is_cached_and_the_cache_is_exact(identifier, tmp_path, monkeypatch):
+    monkeypatch.setenv("CNPC_CACHE_DIR", str(tmp_path))
+    scenario, ctrl = _controller(identifier, "neural", samples=14)
+    first = ctrl.reset(scenario.reference(), scenario.initial_pose)
+    assert "cached" not in ctrl.feedforward_report
+    again = ctrl.reset(scenario.reference(), scenario.initial_pose)
+    assert ctrl.feedforward_report["cached"] is True
+    for a, b in zip(jax.tree.leaves(first["state"].ff), jax.tree.leaves(again["state"].ff), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    (entry,) = (tmp_path / "feedforward").iterdir()
+    entry.write_bytes(b"damaged")  # a damaged entry is derived data: trained again, replaced
+    ctrl.reset(scenario.reference(), scenario.initial_pose)
+    assert "cached" not in ctrl.feedforward_report

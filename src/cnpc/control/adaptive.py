@@ -15,7 +15,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import Field
 
-from cnpc._jax import jnp
+from cnpc._jax import default_cache_dir, jnp
 from cnpc.control import feedforward as ffw
 from cnpc.control import methods, predictive
 from cnpc.control.predictor import make_predictor
@@ -243,21 +243,29 @@ class PredictiveController:
         )
 
     def reset(self, reference: Reference, initial_pose: np.ndarray) -> dict[str, Any]:
-        """Train the feedforward network on ``reference`` and return the initial state (and what steps need)."""
+        """Train the feedforward network on ``reference`` and return the initial state (and what steps need).
+
+        The trained network is cached (``feedforward/`` beside the identifiers), keyed on the predictor's
+        weights, the reference and the settings, so repeating a scenario skips its training.
+        """
         cfg = self.config(reference)
         predictor, pparams = make_predictor(self.settings.predictor, self.identifier, self.robot, self.sample_time)
-        ff, self.feedforward_report = ffw.train_feedforward(
-            predictor,
-            pparams,
-            reference.pose,
-            reference.v,
-            reference.w,
-            self.robot,
-            self.sample_time,
-            np.asarray(cfg.error_scale),
-            self.settings.feedforward,
-            reference.corners,
-        )
+        scale = np.asarray(cfg.error_scale)
+
+        def train() -> tuple[ffw.Feedforward, dict[str, float]]:
+            return ffw.train_feedforward(
+                predictor, pparams, reference.pose, reference.v, reference.w, self.robot, self.sample_time, scale,
+                self.settings.feedforward, reference.corners,
+            )  # fmt: skip
+
+        details = {
+            "robot": self.robot.model_dump(mode="json"),
+            "ts": self.sample_time,
+            "settings": self.settings.feedforward.model_dump(mode="json"),
+            "corners": list(reference.corners),
+        }
+        key = ffw.cache_key(predictor, pparams, (reference.pose, reference.v, reference.w, scale), details)
+        ff, self.feedforward_report = ffw.load_or_train_feedforward(default_cache_dir() / "feedforward", key, train)
         q0 = jnp.asarray(initial_pose, dtype=jnp.float64)
         state = predictive.State(
             pparams=pparams,

@@ -34,7 +34,11 @@ rate ``online_rate``.
 
 from __future__ import annotations
 
+import hashlib
+import json
+import os
 from functools import partial
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -322,3 +326,43 @@ def online_update(predictor, pparams, s, ff: Feedforward, window: tuple, scale, 
     J = jax.jacrev(residual)(flat)
     step = vjp(r)[0] / (jnp.sum(J**2) + 1.0)
     return ff._replace(params=unravel(flat - rate * step))
+
+
+def cache_key(predictor: Any, pparams: Any, arrays: tuple[np.ndarray, ...], details: dict[str, Any]) -> str:
+    """A key that changes with anything that changes `train_feedforward`'s result."""
+    digest = hashlib.sha256(repr(predictor).encode())
+    for leaf in [*jax.tree.leaves(pparams), *arrays]:
+        digest.update(np.ascontiguousarray(np.asarray(leaf, dtype=float)).tobytes())
+    digest.update(json.dumps(details, sort_keys=True, default=str).encode())
+    return digest.hexdigest()[:24]
+
+
+def load_or_train_feedforward(folder: Path, key: str, train: Any) -> tuple[Feedforward, dict[str, float]]:
+    """The network cached under ``key`` in ``folder``, or ``train()``'s, then cached.
+
+    A cache entry that cannot be read (an older format, a damaged file) is
+    trained again and replaced: it is derived data, recomputed in seconds.
+    """
+    path = folder / f"{key}.npz"
+    if path.is_file():
+        try:
+            with np.load(path, allow_pickle=False) as f:
+                params = MlpParams(*(jnp.asarray(f[name]) for name in MlpParams._fields))
+                ff = Feedforward(params, jnp.asarray(f["in_mean"]), jnp.asarray(f["in_std"]))
+                report = json.loads(str(f["report"]))
+            if all(bool(jnp.all(jnp.isfinite(a))) for a in jax.tree.leaves(ff)):
+                return ff, {**report, "cached": True}
+        except Exception:
+            pass
+    ff, report = train()
+    arrays = {name: np.asarray(getattr(ff.params, name)) for name in MlpParams._fields}
+    folder.mkdir(parents=True, exist_ok=True)
+    tmp = folder / f".{key}.tmp-{os.getpid()}.npz"
+    try:
+        np.savez(tmp, in_mean=np.asarray(ff.in_mean), in_std=np.asarray(ff.in_std), report=json.dumps(report), **arrays)
+        tmp.replace(path)
+    except OSError:
+        pass  # a cache that cannot be written costs only the next run's training
+    finally:
+        tmp.unlink(missing_ok=True)
+    return ff, report
