@@ -15,7 +15,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import Field
 
-from cnpc._jax import default_cache_dir, jnp
+from cnpc._jax import default_cache_dir, jax, jnp
 from cnpc.control import feedforward as ffw
 from cnpc.control import methods, predictive
 from cnpc.control.predictor import make_predictor
@@ -284,9 +284,9 @@ class PredictiveController:
 
     def step(self, state: dict[str, Any], pose: np.ndarray, k: int) -> tuple[dict[str, Any], np.ndarray, dict]:
         """Torques for sample k from the measured pose q(k)."""
-        new, tau, raw = state["step"](state["state"], jnp.asarray(pose, dtype=jnp.float64), k, state["track"])
-        info = self.flatten(state["cfg"], raw)
-        return {**state, "state": new}, np.asarray(tau), info
+        new, tau, raw = state["step"](state["state"], np.asarray(pose, dtype=float), k, state["track"])
+        tau, raw = jax.device_get((tau, raw))  # one transfer, not one per figure
+        return {**state, "state": new}, np.asarray(tau), self.flatten(state["cfg"], raw)
 
     def flatten(self, cfg: predictive.Config, raw: dict) -> dict[str, float]:
         """The step's info as flat floats: cost, predicted poses, the methodology's tuned parameters."""
