@@ -32,22 +32,22 @@ def wrap_angle(angle: np.ndarray) -> np.ndarray:
     return np.where(wrapped == -np.pi, np.pi, wrapped)
 
 
-def mean_body_speeds(q_prev: np.ndarray, q: np.ndarray, sample_time: float) -> tuple[float, float]:
-    """Mean linear and angular speed over the last sample, from two poses ``(3,)``.
+def mean_speeds(q_prev: Any, q: Any, sample_time: float, xp: Any = np) -> Any:
+    """Mean ``[v̄, ω̄]`` over a sample from its two poses ``(..., 3)``: ``(..., 2)``, NumPy or ``xp`` arrays.
 
-    ``v̂ = (Δp · [cos θ̄, sin θ̄]) / Ts`` with θ̄ the mean heading and
-    ``ŵ = Δθ / Ts`` (Δθ wrapped), the speed estimate of the Kanayama
-    controller and of the identifier's body form.
+    ``v̄ = (Δp · [cos θ̄, sin θ̄]) / Ts`` with θ̄ the mean heading, ``ω̄ = Δθ / Ts``, Δθ as given (θ
+    unwrapped along a run).  The one statement of this estimate: the identifier's body form, the
+    controllers' speed estimates, the predictive cost and the identifier's speed bands use it.
 
     Examples
     --------
-    >>> mean_body_speeds(np.zeros(3), np.array([0.05, 0.0, 0.0]), 0.5)
-    (0.1, 0.0)
+    >>> mean_speeds(np.zeros(3), np.array([0.05, 0.0, 0.0]), 0.5).tolist()
+    [0.1, 0.0]
     """
-    dx, dy = q[0] - q_prev[0], q[1] - q_prev[1]
-    dth = float(wrap_angle(q[2] - q_prev[2]))
-    heading = q_prev[2] + 0.5 * dth
-    return float((dx * np.cos(heading) + dy * np.sin(heading)) / sample_time), dth / sample_time
+    d = q - q_prev
+    heading = q_prev[..., 2] + 0.5 * d[..., 2]
+    v = (d[..., 0] * xp.cos(heading) + d[..., 1] * xp.sin(heading)) / sample_time
+    return xp.stack([v, d[..., 2] / sample_time], axis=-1)
 
 
 def footprint(pose: np.ndarray, length: float, width: float) -> np.ndarray:

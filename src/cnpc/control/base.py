@@ -25,7 +25,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from cnpc.geometry import wrap_angle
+from cnpc.geometry import mean_speeds, wrap_angle
 from cnpc.robot import RobotParams
 from cnpc.trajectory import Reference
 
@@ -76,7 +76,7 @@ def estimate_speeds(
 ) -> np.ndarray:
     """Body speeds ``[v, ω]`` at this sample from the last two poses and the torques held between them.
 
-    The mean speeds over the last sample (as `cnpc.geometry.mean_body_speeds`)
+    The mean speeds over the last sample (`cnpc.geometry.mean_speeds`, Δθ wrapped)
     plus half of the acceleration the torques gave, ``(Ts/2) [τ_I/M, τ_a/I]``
     (3.62, 3.63): exact for torques held over a sample when the disturbance
     is zero.  Only poses are measured; every controller that needs the speeds
@@ -95,10 +95,8 @@ def speed_estimate(q_prev: Any, q: Any, tau_prev: Any, robot: RobotParams, sampl
     controllers' jit-compiled steps and rollouts (the heading change is not
     wrapped: θ is unwrapped along a run).
     """
-    d = q - q_prev
-    heading = q_prev[2] + 0.5 * d[2]
-    v = (d[0] * xp.cos(heading) + d[1] * xp.sin(heading)) / sample_time
+    mean = mean_speeds(q_prev, q, sample_time, xp)
     r, half_l = robot.wheel_radius, 0.5 * robot.wheel_base
     accel_v = (tau_prev[0] + tau_prev[1]) / r / robot.mass
     accel_w = half_l / r * (tau_prev[0] - tau_prev[1]) / robot.inertia
-    return xp.stack([v + 0.5 * sample_time * accel_v, d[2] / sample_time + 0.5 * sample_time * accel_w])
+    return mean + 0.5 * sample_time * xp.stack([accel_v, accel_w])

@@ -57,6 +57,7 @@ from cnpc._jax import jax, jnp
 from cnpc.control import feedforward as ffw
 from cnpc.control.methods import Context, frame_error
 from cnpc.control.optimiser import gradient_steps, levenberg_marquardt
+from cnpc.geometry import mean_speeds
 
 sg = jax.lax.stop_gradient
 
@@ -115,13 +116,6 @@ class Config:
     envelope_weight: float
 
 
-def mean_speeds(q0: jnp.ndarray, q1: jnp.ndarray, ts: float) -> jnp.ndarray:
-    """Mean ``[v̄, ω̄]`` over a sample from its two poses (as `cnpc.geometry.mean_body_speeds`)."""
-    d = q1 - q0
-    heading = q0[2] + 0.5 * d[2]
-    return jnp.stack([(d[0] * jnp.cos(heading) + d[1] * jnp.sin(heading)) / ts, d[2] / ts])
-
-
 def _thesis_step(cfg: Config, pparams, s, qp, q, tp, tau):
     """One predicted step whose pose varies with ``tau`` only through the one-step Jacobian (5.81–5.86)."""
     s, qp, q, tp = sg(s), sg(qp), sg(q), sg(tp)
@@ -151,9 +145,9 @@ def rollout(
             q_next, s = _thesis_step(cfg, pparams, s, qp, q, tp, tau)
         e = frame_error(ref[i + 1], q_next)
         pose_res.append(e / jnp.asarray(cfg.error_scale) if cfg.scaled else e)
-        mean = mean_speeds(q, q_next, cfg.ts)
+        mean = mean_speeds(q, q_next, cfg.ts, jnp)
         if cfg.speed_weight > 0:
-            dv = mean - mean_speeds(ref[i], ref[i + 1], cfg.ts)
+            dv = mean - mean_speeds(ref[i], ref[i + 1], cfg.ts, jnp)
             speed_res.append(dv / jnp.asarray(cfg.speed_scale))
         if np.isfinite(cfg.envelope[0]):  # decision 13: predictions beyond the data are not to be relied on
             beyond = jnp.maximum(jnp.abs(mean) - jnp.asarray(cfg.envelope), 0.0)
@@ -195,11 +189,13 @@ def problem(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track:
     """Steps 1–2 of the module docstring and the cost of step 3: adapt, then pose sample k's problem."""
     started = k > 0
     H = cfg.horizon + cfg.coast
-    learned = cfg.predictor.learn(
-        state.pparams, state.recurrent, state.q_prev2, state.q_prev, state.tau_prev2, state.tau_prev, pose,
-        cfg.online_rate,
-    )  # fmt: skip
-    pparams = _where(started & (cfg.online_rate > 0), learned, state.pparams)
+    pparams = state.pparams
+    if cfg.online_rate > 0:  # static: with adaptation off the compiled step computes no update at all
+        learned = cfg.predictor.learn(
+            state.pparams, state.recurrent, state.q_prev2, state.q_prev, state.tau_prev2, state.tau_prev, pose,
+            cfg.online_rate,
+        )  # fmt: skip
+        pparams = _where(started, learned, state.pparams)
     _, moved = cfg.predictor.one_step(
         pparams, state.recurrent, state.q_prev2, state.q_prev, state.tau_prev2, state.tau_prev
     )
@@ -247,18 +243,19 @@ def step(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track: Tr
     _, poses, taus = prob.rollout(sol.p)
     tau = taus[0]
     ref, tau_ff = prob.ref, prob.tau_ff
-    window = (track.pose[jnp.maximum(k - 1, 0)], ref[0], ref[1], state.ff_prev, track.tau_id[k], track.weight[k])
-    ff = ffw.online_update(
-        cfg.predictor, prob.pparams, prob.recurrent, state.ff, window, jnp.asarray(cfg.error_scale), cfg.robot,
-        cfg.ts, cfg.ff_online_rate,
-    )  # fmt: skip
-    ff = _where(cfg.ff_online_rate > 0, ff, state.ff)
+    ff = state.ff
+    if cfg.ff_online_rate > 0:  # static, as above
+        window = (track.pose[jnp.maximum(k - 1, 0)], ref[0], ref[1], state.ff_prev, track.tau_id[k], track.weight[k])
+        ff = ffw.online_update(
+            cfg.predictor, prob.pparams, prob.recurrent, state.ff, window, jnp.asarray(cfg.error_scale), cfg.robot,
+            cfg.ts, cfg.ff_online_rate,
+        )  # fmt: skip
     e_now = frame_error(ref[0], pose)
     new = State(
         prob.pparams, prob.recurrent, prob.q_prev, pose, state.tau_prev, tau, ff, tau_ff[0], cfg.method.shift(sol.p),
         e_now,
     )  # fmt: skip
-    speeds = jax.vmap(mean_speeds, (0, 0, None))(jnp.vstack([pose[None], poses[:-1]]), poses, cfg.ts)
+    speeds = mean_speeds(jnp.vstack([pose[None], poses[:-1]]), poses, cfg.ts, jnp)
     info = {
         "cost": sol.cost,
         "cost_start": sol.initial_cost,

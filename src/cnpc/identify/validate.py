@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from cnpc._jax import jax, jnp
+from cnpc.geometry import mean_speeds
 from cnpc.identify.model import rollout_jit
 from cnpc.identify.patterns import Patterns
 from cnpc.identify.series import series_pass
@@ -119,10 +120,7 @@ SPEED_BANDS = ((0.0, 0.3), (0.3, 1.0), (1.0, 2.0))
 
 def pattern_speeds(patterns: Patterns, ts: float) -> np.ndarray:
     """The mean body speeds ``[v̂, ŵ]`` over the sample before each pattern, ``(K, 2)`` (m/s, rad/s)."""
-    d = patterns.q - patterns.q_prev
-    heading = patterns.q_prev[:, 2] + 0.5 * d[:, 2]
-    v = (d[:, 0] * np.cos(heading) + d[:, 1] * np.sin(heading)) / ts
-    return np.stack([v, d[:, 2] / ts], axis=-1)
+    return mean_speeds(patterns.q_prev, patterns.q, ts)
 
 
 def envelope(patterns: Patterns, ts: float) -> dict[str, float]:

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 from cnpc._jax import jax, jnp
+from cnpc.geometry import mean_speeds
 from cnpc.nn.elman import ElmanParams, ElmanState, elman_step
 
 N_OUTPUTS = 3
@@ -128,10 +129,7 @@ class _BodyForm(Form):
     """DESIGN.md decision 10: speeds in, the robot-frame pose increment out."""
 
     def raw_inputs(self, q_prev: Any, q: Any, tau_prev: Any, tau: Any, ts: float, xp: Any = jnp) -> Any:
-        d = q - q_prev
-        heading = q_prev[2] + 0.5 * d[2]
-        v_hat = (d[0] * xp.cos(heading) + d[1] * xp.sin(heading)) / ts
-        return xp.concatenate([tau, tau_prev, xp.stack([v_hat, d[2] / ts])])
+        return xp.concatenate([tau, tau_prev, mean_speeds(q_prev, q, ts, xp)])
 
     def raw_target(self, q: Any, q_next: Any, xp: Any = jnp) -> Any:
         d = q_next - q
