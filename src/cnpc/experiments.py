@@ -13,7 +13,6 @@ import itertools
 import math
 import multiprocessing
 import os
-import tomllib
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
@@ -60,13 +59,10 @@ def spec_jobs(path: str | Path) -> list[Job]:
     ScenarioError
         One line naming the file and the problem.
     """
+    from cnpc.scenario import read_toml
+
     p = Path(path)
-    try:
-        spec = tomllib.loads(p.read_text(encoding="utf-8-sig"))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{p}: cannot read the compare file ({type(exc).__name__})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{p}: not valid TOML ({str(exc).splitlines()[0]})") from None
+    spec = read_toml(p)  # the scenario files' reader: size bound, byte-order mark, one-line errors
     unknown = set(spec) - {"scenarios", "controllers", "set"}
     if unknown:
         raise ScenarioError(f"{p}: unknown key {sorted(unknown)[0]!r} (expected scenarios, controllers, set)")

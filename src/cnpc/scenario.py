@@ -234,15 +234,18 @@ def read_toml(path: str | Path) -> dict[str, Any]:
     """Read a TOML file (UTF-8, with or without a byte-order mark), or raise `ScenarioError` naming the problem."""
     p = Path(path)
     try:
-        if not p.exists():
-            raise ScenarioError(f"{p}: no such file")
-        if not p.is_file():
-            raise ScenarioError(f"{p}: not a file")
-        if p.stat().st_size > MAX_FILE_BYTES:
-            raise ScenarioError(f"{p}: larger than {MAX_FILE_BYTES // 2**20} MiB, too large for a scenario")
-        text = p.read_bytes().decode("utf-8").removeprefix("\ufeff")
+        problem = (
+            "no such file" if not p.exists()
+            else "not a file" if not p.is_file()
+            else f"larger than {MAX_FILE_BYTES // 2**20} MiB, too large for a scenario"
+            if p.stat().st_size > MAX_FILE_BYTES
+            else None
+        )  # fmt: skip
+        text = None if problem else p.read_bytes().decode("utf-8").removeprefix("\ufeff")
     except (OSError, ValueError) as exc:  # ValueError: UnicodeDecodeError, a NUL in the path
         raise ScenarioError(f"{p}: cannot be read ({type(exc).__name__}: {str(exc)[:80]})") from None
+    if problem:  # raised outside the try, which would wrap it as an unreadable file
+        raise ScenarioError(f"{p}: {problem}")
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
