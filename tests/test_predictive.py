@@ -115,6 +115,23 @@ def test_neural_bounds_keep_every_total_torque_within_the_limit():
         np.testing.assert_allclose(np.abs(total), ROBOT.max_torque)
 
 
+@pytest.mark.parametrize("mixing", ["thesis", "differential"])
+def test_pid_law_is_5_96_with_its_wheel_mixing(mixing):
+    tau_max = ROBOT.max_torque
+    method = methods.Pid(tau_max, (1.0, 1.0, 1.0), (1.0, 0.1, 0.2), 100.0, mixing)
+    gains = jnp.array([2.0, 0.5, 0.1, -1.0, 0.2, 0.3, 0.5, 0.0, 1.0])  # rows x, y, θ: Kp, Ki, Kd
+    z = jnp.zeros(())
+    ctx = methods.Context(jnp.zeros(3), jnp.zeros(3), jnp.zeros(2), jnp.array([0.1, 0.2, 0.3]), z, z, z, z)
+    e_prev = jnp.array([0.05, -0.1, 0.2])
+    tau, carry = method.feedback(gains, 0, ctx, e_prev)
+    # (5.96-5.98) by hand: netu = e Kp + (e + e_prev) Ki + (e - e_prev) Kd; u = tau_max (2 / (1 + exp(-netu)) - 1)
+    net = np.array([0.1 * 2 + 0.15 * 0.5 + 0.05 * 0.1, 0.2 * -1 + 0.1 * 0.2 + 0.3 * 0.3, 0.3 * 0.5 + 0.1 * 1.0])
+    u = tau_max * (2 / (1 + np.exp(-net)) - 1)
+    expected = [u[0] + u[1], u[2]] if mixing == "thesis" else [u[0] + u[1] + u[2], u[0] - u[1] - u[2]]
+    np.testing.assert_allclose(tau, expected, rtol=1e-12)
+    np.testing.assert_allclose(carry, [0.1, 0.2, 0.3])  # the raw error, for the next sample's e(k - 1)
+
+
 @pytest.mark.parametrize("kind", KINDS)
 def test_torques_saturate_and_the_run_is_repeatable(identifier, kind):
     scenario, ctrl = _controller(identifier, kind, samples=12)

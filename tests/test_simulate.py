@@ -52,6 +52,15 @@ def test_case_studies_meet_the_chapter_5_targets(results, kind):
     assert m["peak"]["torque_right"] <= 0.236 and m["peak"]["torque_left"] <= 0.236
 
 
+@pytest.mark.parametrize("case", ["lemniscate", "circle", "square"])
+@pytest.mark.parametrize(("kind", "horizon"), [("neural", 1), ("pid", 1), ("pid", 5), ("inverse-dynamics", 1),
+                                               ("inverse-dynamics", 5)])  # fmt: skip
+def test_every_methodology_stays_on_the_path(case, kind, horizon):
+    # Issue 8: no divergence, the position error after 10 s below 0.1 m (neural N = 5 is `results`).
+    m = cnpc.run({"trajectory": {"kind": case}, "controller": {"kind": kind, "horizon": horizon}}).metrics
+    assert m["max_abs_error"]["position_steady"] < 0.1, m["max_abs_error"]
+
+
 def test_square_corners_are_reported(results):
     corners = results["square"].metrics["corners"]
     assert [c["t"] for c in corners] == [8.0, 16.0, 24.0]

@@ -108,7 +108,7 @@ def compute_metrics(result: RunResult) -> dict[str, Any]:
     Keys: ``samples``, ``sample_time``, ``controller``, ``mse``, ``mse_all``,
     ``speed_error_rms`` (``linear``, m/s, and ``angular``, rad/s, over t ≥ 10 s),
     ``mse_steady`` (each ``{"x", "y", "theta"}``), ``max_abs_error``
-    (``x, y, theta, position``), ``peak`` (``torque_right, torque_left,
+    (``x, y, theta, position``, and ``position_steady`` over t ≥ 10 s), ``peak`` (``torque_right, torque_left,
     linear_speed, angular_speed, wheel_speed``), ``obstacles``
     (``collisions, min_clearance``), ``path_length`` and ``reference_length``
     (m), ``control_energy`` (Σ τ_R² + τ_L², N² m²), ``torque_smoothness``
@@ -155,6 +155,7 @@ def compute_metrics(result: RunResult) -> dict[str, Any]:
             "y": float(np.max(np.abs(after0[:, 1]))),
             "theta": float(np.max(np.abs(after0[:, 2]))),
             "position": float(np.max(position)),
+            "position_steady": float(np.max(np.hypot(steady[:, 0], steady[:, 1]))) if len(steady) else None,
         },
         "peak": {
             "torque_right": float(np.max(np.abs(tau[:, 0]))),

@@ -115,19 +115,29 @@ class PidSettings(PredictiveSettings):
         Every gain stays within ±gain_limit (100).
     anchor : float
         Weight of ``‖p − p₀‖²`` in the cost, the gains' distance from their
-        initial values (10).  Without it the gains that minimise each
+        initial values (0.1).  Without it the gains that minimise each
         sample's cost wander to extremes where the law, applied to the next
-        sample's errors, saturates both wheels: on the square (and the
-        lemniscate at N = 1) the robot ran away at 20–80 m/s.
+        sample's errors, saturates both wheels.
+    mixing : {"differential", "thesis"}
+        How u_x, u_y, u_θ become wheel torques.  ``"thesis"`` is (5.91–5.92):
+        τ₁ = u_x + u_y on the right wheel, τ₂ = u_θ on the left.  The working
+        default ``"differential"`` drives both wheels with the along-track
+        term and steers with the others: τ₁ = u_x + u_y + u_θ,
+        τ₂ = u_x − u_y − u_θ (robot-frame errors; e_y > 0 and e_θ > 0 turn
+        left).  As written, a heading error moves the left wheel only, so it
+        also changes the speed, and the position error far from the path
+        cannot be removed without turning; after 10 s the robot was 28–44 cm
+        off the path at N = 1 (figures in issue 8's note).
     error_scale : tuple of float
         The errors are divided by these before the law (m, m, rad; 1, 1, 1).
     """
 
     kind: Literal["pid"] = "pid"
-    anchor: float = Field(10.0, ge=0, le=1e6)
+    anchor: float = Field(0.1, ge=0, le=1e6)
     error_scale: tuple[float, ...] = Field((1.0, 1.0, 1.0), min_length=3, max_length=3)
     initial_gains: tuple[float, ...] = Field((1.0, 0.1, 0.2), min_length=3, max_length=3)
     gain_limit: float = Field(100.0, gt=0, le=1e6)
+    mixing: Literal["thesis", "differential"] = "differential"
 
 
 class InverseDynamicsSettings(PredictiveSettings):
@@ -167,7 +177,7 @@ def _method(settings: PredictiveSettings, robot: RobotParams, ts: float, referen
     if isinstance(settings, PidSettings):
         gains = tuple(settings.initial_gains)
         scale = tuple(settings.error_scale)
-        return methods.Pid(robot.max_torque, scale, gains, settings.gain_limit)
+        return methods.Pid(robot.max_torque, scale, gains, settings.gain_limit, settings.mixing)
     if isinstance(settings, InverseDynamicsSettings):
         v_r = float(np.median(np.abs(reference.v)))
         w_r = float(np.median(np.abs(reference.w)))

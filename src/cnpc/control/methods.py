@@ -97,6 +97,7 @@ class Pid:
     error_scale: tuple[float, float, float]
     initial_gains: tuple[float, float, float]
     gain_limit: float
+    mixing: str = "thesis"
 
     def size(self) -> int:
         return 9
@@ -114,7 +115,9 @@ class Pid:
         gains = p.reshape(3, 3)  # rows x, y, θ; columns Kp, Ki, Kd
         net = e * gains[:, 0] + (e + e_prev) * gains[:, 1] + (e - e_prev) * gains[:, 2]
         u = self.max_torque * jnp.tanh(0.5 * net)
-        return jnp.stack([u[0] + u[1], u[2]]), raw
+        if self.mixing == "differential":  # u_x drives both wheels, u_y + u_θ steers
+            return jnp.stack([u[0] + u[1] + u[2], u[0] - u[1] - u[2]]), raw
+        return jnp.stack([u[0] + u[1], u[2]]), raw  # (5.91)-(5.92)
 
     def shift(self, p: jnp.ndarray) -> jnp.ndarray:
         return p
