@@ -1,7 +1,5 @@
 """``python -m cnpc``: the same as the ``cnpc`` command."""
 
-import sys
+from cnpc.cli import entry
 
-from cnpc.cli import main
-
-sys.exit(main())
+entry()

@@ -12,6 +12,7 @@ status 2 and no traceback.
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import warnings
@@ -332,5 +333,21 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def entry() -> None:
+    """The ``cnpc`` console script and ``python -m cnpc``: `main`, then exit with its status.
+
+    After an interrupt the process leaves with ``os._exit`` once the streams are flushed: what the command
+    had half-written is already removed, and the interpreter's own finalisation, run while XLA's threads may
+    still be busy with work the interrupt cut short, crashed it (a segmentation fault, status 139, about one
+    interrupt in five during a run's first seconds).
+    """
+    status = main()
+    if status in (EXIT_INTERRUPTED, EXIT_TERMINATED):
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+    sys.exit(status)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
