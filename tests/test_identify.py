@@ -22,7 +22,9 @@ from cnpc.identify import (
     select_size,
     train,
 )
+from cnpc.identify.parallel import window_weights
 from cnpc.identify.series import series_epoch
+from cnpc.identify.validate import window_speeds
 from cnpc.nn import posture
 from cnpc.nn.elman import ElmanParams, ElmanState, bipolar_sigmoid, elman_step, init_params, zero_state
 from cnpc.nn.excitation import ExcitationSettings, excite
@@ -232,7 +234,7 @@ def test_training_learns_and_is_deterministic(trained):
 
 def test_thesis_form_trains_too():
     ident, report, _ = train(PLANT, IdentifierSettings(form="thesis", parallel="thesis", **FAST), seed=0)
-    assert ident.form is posture.THESIS and ident.model.params.VH.shape == (6, 5)
+    assert ident.form is posture.THESIS and ident.model.params.VH.shape == (8, 5)
     assert report.series_curve[-1] < report.series_curve[0]
 
 
@@ -353,3 +355,17 @@ def test_size_selection_follows_appendix_g():
     ample = IdentifierSettings(train_samples=400, test_samples=200, series_epochs=60, parallel="none", restarts=1)
     kept = select_size(PLANT, ample, 0, largest=7)
     assert kept.picked == 7 and len(kept.tried) == 1 and kept.tried[0]["ratio"] <= 2.0
+
+
+def test_a_window_is_as_fast_as_its_fastest_sample():
+    # Straight along x at 0.1, 0.2, 0.1, 1.2, 0.1, 0.1 m/s over samples of 0.5 s (pose k+1 - pose k = v_k Ts).
+    v = np.array([0.1, 0.2, 0.1, 1.2, 0.1, 0.1])
+    x = np.concatenate([[0.0], np.cumsum(v * 0.5)])
+    poses = np.stack([x, np.zeros_like(x), np.zeros_like(x)], axis=1)
+    data = Patterns(np.vstack([poses[:1], poses[:-2]]), poses[:-1], np.zeros((6, 2)), np.zeros((6, 2)), poses[1:])
+    # Windows of 2 start at k = 0..4; each sees the sample before it (none at k = 0: at rest) and its own two.
+    np.testing.assert_allclose(window_speeds(data, 0.5, 2), [0.2, 0.2, 1.2, 1.2, 1.2])
+    w = window_weights(np.array([0.0, 0.6, 1.8]), 0.6)
+    np.testing.assert_allclose(w * np.mean(1 / (1 + np.array([0.0, 1.0, 9.0]))), [1.0, 0.5, 0.1])
+    np.testing.assert_allclose(w.mean(), 1.0)
+    np.testing.assert_array_equal(window_weights(np.array([0.1, 2.0]), None), [1.0, 1.0])

@@ -19,7 +19,7 @@ from cnpc._jax import jax, jnp
 from cnpc.identify.patterns import Patterns, pose_mse
 from cnpc.identify.series import Progress, annealed, series_pass, sgd, zeros_like
 from cnpc.identify.settings import IdentifierSettings
-from cnpc.identify.validate import window_mse, window_starts
+from cnpc.identify.validate import window_mse, window_speeds, window_starts
 from cnpc.nn import posture
 from cnpc.nn.elman import zero_state
 
@@ -55,9 +55,23 @@ def thesis_parallel_epoch(form: posture.Form, ts: float, model, velocity, data, 
     return params, velocity, pose_mse(preds, data[4])
 
 
+def window_weights(speeds: np.ndarray, slow_speed: float | None) -> np.ndarray:
+    """Each window's weight in the parallel stage's loss, ``1/(1 + (v/v₀)²)`` normalised to mean 1.
+
+    ``speeds`` are the windows' speeds (`cnpc.identify.validate.window_speeds`), m/s; ``slow_speed`` is v₀
+    (None: every window weighs 1).  A window's squared error grows with its speed, so an unweighted loss
+    spends the network on the fast windows; weighting by the targets' ratio (1.5 cm below 0.3 m/s against
+    4 cm above 1 m/s) gives each band its share.
+    """
+    if slow_speed is None:
+        return np.ones_like(speeds)
+    w = 1.0 / (1.0 + (speeds / slow_speed) ** 2)
+    return w / np.mean(w)
+
+
 @partial(jax.jit, static_argnums=(0, 1, 2))
 def window_epoch(
-    form: posture.Form, ts: float, window: int, model, velocity, data, states, starts, rate, momentum
+    form: posture.Form, ts: float, window: int, model, velocity, data, states, starts, weights, rate, momentum
 ) -> tuple:
     """Parallel stage through free-run windows: one update per window, gradients through the window."""
     q_prev, q, tau_prev, tau, q_next = data
@@ -68,7 +82,8 @@ def window_epoch(
         taus = jax.lax.dynamic_slice_in_dim(tau, s, window)
         pred = posture.rollout(form, ts, m, st, q_prev[s], q[s], tau_prev[s], taus)[0]
         err = pred - jax.lax.dynamic_slice_in_dim(q_next, s, window)
-        return 0.5 * jnp.mean(jnp.sum((err / posture.pose_scale(m)) ** 2, axis=-1)), jnp.sum(err**2, axis=-1)
+        scaled = 0.5 * jnp.mean(jnp.sum((err / posture.pose_scale(m)) ** 2, axis=-1))
+        return weights[s] * scaled, jnp.sum(err**2, axis=-1)
 
     def body(carry, s):
         params, vel = carry
@@ -92,6 +107,7 @@ def train_parallel(
     curve: list[float] = []
     velocity = zeros_like(model.params)
     starts = jnp.asarray(window_starts(patterns.count, settings.window))
+    weights = jnp.asarray(window_weights(window_speeds(patterns, ts, settings.window), settings.slow_speed))
     epochs = settings.parallel_epochs if settings.parallel != "none" else 0
     # Backtracking: an epoch that more than triples the error is undone and the rate halved
     # (measured: without it, one seed in five blows up at the first epoch and never recovers).
@@ -105,7 +121,7 @@ def train_parallel(
         else:
             _, states = series_pass(form, ts, model, data)
             params, velocity, mse = window_epoch(form, ts, settings.window, model, velocity, data, states,
-                                                 starts, rate, settings.momentum)  # fmt: skip
+                                                 starts, weights, rate, settings.momentum)  # fmt: skip
         mse = float(mse)
         curve.append(mse)
         if not np.isfinite(mse) or mse > 3.0 * best_mse:

@@ -24,7 +24,10 @@ class IdentifierSettings(Settings):
     form : {"body", "thesis"}
         See `cnpc.nn.posture`; `posture_form` is the form object itself.
     hidden : int
-        Hidden (and context) units (6, as the thesis's 5-6-6-3), at most 64.
+        Hidden (and context) units (8; the thesis's 5-6-6-3 has 6), at most 64.
+        With 6000 training samples, 8 units halve the test one-step MSE of 6
+        (1.3–2.1·10⁻⁵ against 3–5·10⁻⁵ over seeds 0–9); 10 trained twice as
+        long and predicted worse.
     alpha, beta : float, optional
         Context gains of (4.3), the same for every unit; by default each unit
         draws its own from the seed, uniform in (0, 1).
@@ -51,16 +54,20 @@ class IdentifierSettings(Settings):
     parallel_learning_rate : float, optional
         Default: ``learning_rate / 25`` (0.002 for the body form): a window's
         gradient sums five steps' sensitivities.
+    slow_speed : float, optional
+        v₀ of the parallel stage's window weights ``1/(1 + (v/v₀)²)``, m/s
+        (0.6; None: unweighted), so that slow windows are not drowned by the
+        fast ones' larger errors (`cnpc.identify.parallel.window_weights`).
     window : int
         Free-run window of ``parallel = "windows"`` and of the validation,
         samples; at most half the shorter data set.
     train_samples, test_samples : int
-        Excitation lengths (3000 and 1000 by default; the thesis used 125), 10 to 100 000.
+        Excitation lengths (6000 and 1000 by default; the thesis used 125), 10 to 100 000.
     gate : float, optional
         Retrain with the next seed (seed + 1000 i) while the test set's
-        one-step MSE (4.10) exceeds this, m² + rad² (8e-5; None: never).
+        one-step MSE (4.10) exceeds this, m² + rad² (4e-5; None: never).
         Measured over seeds 0–9 of the default settings, the good trainings
-        give 3–5·10⁻⁵ and the three poor ones 8.5·10⁻⁵–3.4·10⁻⁴.
+        give 1.3–2.1·10⁻⁵ and the two poor ones 8.0·10⁻⁵ and 1.7·10⁻⁴.
     retrains : int
         At most this many retrainings (2); the best (by test one-step MSE) is kept.
     seed : int, optional
@@ -70,7 +77,7 @@ class IdentifierSettings(Settings):
     """
 
     form: Literal["body", "thesis"] = "body"
-    hidden: int = Field(6, ge=1, le=MAX_HIDDEN)
+    hidden: int = Field(8, ge=1, le=MAX_HIDDEN)
     alpha: float | None = Field(None, gt=0, lt=1)
     beta: float | None = Field(None, gt=0, lt=1)
     learning_rate: float | None = Field(None, gt=0, le=10)
@@ -84,11 +91,12 @@ class IdentifierSettings(Settings):
     parallel_epochs: int = Field(500, ge=0, le=MAX_EPOCHS)
     parallel_mse: float = Field(0.0, ge=0)
     parallel_learning_rate: float | None = Field(None, gt=0, le=10)
+    slow_speed: float | None = Field(0.6, gt=0, le=100)
     window: int = Field(5, ge=1, le=MAX_WINDOW)
-    train_samples: int = Field(3000, ge=10, le=MAX_SAMPLES)
+    train_samples: int = Field(6000, ge=10, le=MAX_SAMPLES)
     test_samples: int = Field(1000, ge=10, le=MAX_SAMPLES)
     seed: int | None = Field(None, ge=0, le=2**31 - 2)
-    gate: float | None = Field(8e-5, gt=0)
+    gate: float | None = Field(4e-5, gt=0)
     retrains: int = Field(2, ge=0, le=10)
     excitation: ExcitationSettings = Field(default_factory=ExcitationSettings)
 

@@ -86,12 +86,12 @@ def evaluate(
     over the whole set, the thesis's parallel configuration), and
     ``five_step_error_m`` (``{"median", "p95"}`` of the position error at the
     window's last step) and ``speed_bands_m_per_s``, the same per band of the
-    speed at the window's start (≤ 0.3, 0.3–1, 1–2 m/s; `SPEED_BANDS`).
+    window's speed (`window_speeds`: ≤ 0.3, 0.3–1, 1–2 m/s; `SPEED_BANDS`).
     """
     one_step, windows, free = predictions(form, ts, model, patterns, window)
     err = window_errors(windows, patterns)
     last = np.hypot(err[:, -1, 0], err[:, -1, 1])
-    speed = np.abs(pattern_speeds(patterns, ts)[: last.shape[0], 0])
+    speed = window_speeds(patterns, ts, window)
     bands = {}
     for lo, hi in SPEED_BANDS:
         inside = last[(speed >= lo) & (speed < hi)]
@@ -121,6 +121,21 @@ SPEED_BANDS = ((0.0, 0.3), (0.3, 1.0), (1.0, 2.0))
 def pattern_speeds(patterns: Patterns, ts: float) -> np.ndarray:
     """The mean body speeds ``[v̂, ŵ]`` over the sample before each pattern, ``(K, 2)`` (m/s, rad/s)."""
     return mean_speeds(patterns.q_prev, patterns.q, ts)
+
+
+def window_speeds(patterns: Patterns, ts: float, window: int) -> np.ndarray:
+    """The speed of each free-run window, ``(K − window + 1,)`` m/s.
+
+    The largest |v̂| over the sample before the window's start and the
+    ``window`` samples it predicts: a window is "below 0.3 m/s" when the robot
+    stays below it throughout, not only where the window starts (a window that
+    starts slow and then accelerates to 1.5 m/s belongs with the fast ones).
+    """
+    before = np.abs(mean_speeds(patterns.q_prev, patterns.q, ts)[:, 0])
+    during = np.abs(mean_speeds(patterns.q, patterns.q_next, ts)[:, 0])
+    starts = window_starts(patterns.count, window)
+    inside = np.max(np.stack([during[starts + i] for i in range(window)]), axis=0)
+    return np.maximum(before[starts], inside)
 
 
 def envelope(patterns: Patterns, ts: float) -> dict[str, float]:
