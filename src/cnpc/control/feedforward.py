@@ -347,11 +347,14 @@ def load_or_train_feedforward(folder: Path, key: str, train: Any) -> tuple[Feedf
     if path.is_file():
         try:
             with np.load(path, allow_pickle=False) as f:
-                params = MlpParams(*(jnp.asarray(f[name]) for name in MlpParams._fields))
-                ff = Feedforward(params, jnp.asarray(f["in_mean"]), jnp.asarray(f["in_std"]))
+                arrays = {name: f[name] for name in (*MlpParams._fields, "in_mean", "in_std")}
                 report = json.loads(str(f["report"]))
-            if all(bool(jnp.all(jnp.isfinite(a))) for a in jax.tree.leaves(ff)):
-                return ff, {**report, "cached": True}
+            if all(np.isfinite(a).all() for a in arrays.values()):  # NumPy: eager jnp checks compile kernels
+                params = MlpParams(*(jnp.asarray(arrays[name]) for name in MlpParams._fields))
+                return Feedforward(params, jnp.asarray(arrays["in_mean"]), jnp.asarray(arrays["in_std"])), {
+                    **report,
+                    "cached": True,
+                }
         except Exception:
             pass
     ff, report = train()

@@ -169,9 +169,10 @@ def _check_shapes(path: Path, form: posture.Form, model: posture.PostureModel) -
     ok = ok and model.alpha.shape == (nh,) and model.beta.shape == (nh,) and model.in_std.shape == (ni,)
     ok = ok and model.out_std.shape == (3,) and model.in_mean.shape == (ni,) and model.out_mean.shape == (3,)
     leaves = jax.tree.leaves(model)
-    if not ok or not all(bool(jnp.all(jnp.isfinite(a))) for a in leaves):
+    # NumPy, not jnp: each eager jnp reduction compiles a kernel, 0.45 s of every run's start
+    if not ok or not all(np.isfinite(np.asarray(a)).all() for a in leaves):
         raise IdentifierError(f"{path}: corrupt identifier file (inconsistent shapes or non-finite weights)")
-    if not (bool(jnp.all(model.in_std > 0)) and bool(jnp.all(model.out_std > 0))):
+    if not (np.all(np.asarray(model.in_std) > 0) and np.all(np.asarray(model.out_std) > 0)):
         raise IdentifierError(f"{path}: corrupt identifier file (a normalisation spread is not positive)")
 
 
