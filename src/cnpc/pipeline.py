@@ -100,9 +100,9 @@ def run(
     plant = build_plant(scenario)
     identifier = None
     if needs_identifier(scenario.controller):
-        if on_training is not None and not cache_path(plant, scenario.identifier, scenario.simulation.seed).exists():
-            on_training()
         seed = scenario.simulation.seed
+        if on_training is not None and not cache_path(plant, scenario.identifier, seed, cache_dir).exists():
+            on_training()
         identifier = load_or_train(plant, scenario.identifier, seed, cache_dir, training_progress)
     controller = build_controller(
         scenario.controller,

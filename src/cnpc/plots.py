@@ -20,6 +20,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Polygon
 
+from cnpc.control.adaptive import TUNED
 from cnpc.geometry import footprint
 from cnpc.metrics import world_errors
 
@@ -211,13 +212,6 @@ def plot_identifier(
     axes[0].legend(fontsize="small", loc="best")
     axes[-1].set_xlabel("t (s)")
     return fig
-
-
-TUNED = {
-    "pid": [f"k{term}_{axis}" for axis in ("x", "y", "theta") for term in "pid"],
-    "inverse-dynamics": ["k_x", "k_y", "k_theta"],
-}
-"""The tuned parameters a predictive methodology records, by controller (Figs. 5.23–5.24, 5.31)."""
 
 
 def plot_tuning(result: RunResult, axes: tuple[Axes, Axes] | None = None) -> tuple[Axes, Axes]:

@@ -28,6 +28,13 @@ THESIS_Q = {"lemniscate": 0.01, "circle": 0.025, "square": 0.02}
 """The thesis's Q of (5.37) per case (§5.4); R = 1."""
 
 
+TUNED = {
+    "pid": tuple(f"k{term}_{axis}" for axis in ("x", "y", "theta") for term in "pid"),  # Kp, Ki, Kd per row
+    "inverse-dynamics": ("k_x", "k_y", "k_theta"),  # k* + Δk
+}
+"""The tuned parameters a methodology records each sample, by kind (Figs. 5.23–5.24, 5.31)."""
+
+
 class PredictiveSettings(Settings):
     """Settings every predictive methodology shares (``[controller]``).
 
@@ -306,12 +313,10 @@ class PredictiveController:
         info["predicted_x"], info["predicted_y"], info["predicted_theta"] = (float(v) for v in predicted[-1])
         p = np.asarray(raw["params"])
         if isinstance(cfg.method, methods.Pid):
-            for row, axis in enumerate("x y theta".split()):
-                for col, term in enumerate("p i d".split()):
-                    info[f"k{term}_{axis}"] = float(p[3 * row + col])
+            info.update(zip(TUNED["pid"], (float(g) for g in p), strict=True))
         elif isinstance(cfg.method, methods.InverseDynamics):
             gains = np.asarray(cfg.method.gains) + p
-            info["k_x"], info["k_y"], info["k_theta"] = (float(g) for g in gains)
+            info.update(zip(TUNED["inverse-dynamics"], (float(g) for g in gains), strict=True))
             info["dk_x"], info["dk_y"], info["dk_theta"] = (float(g) for g in p)
             info["lyapunov"] = float(methods.lyapunov(np.asarray(raw["error"]), float(gains[1])))
         return info
