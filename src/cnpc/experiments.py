@@ -186,12 +186,20 @@ def _fmt(value: Any, digits: int = 2) -> str:
 
 
 def _label(controller: dict[str, Any]) -> str:
-    n = controller.get("horizon")
-    extras = [f"{k}={controller[k]}" for k in ("predictor", "optimiser", "cost", "gradient") if k in controller]
-    extras = [e for e in extras if e not in ("predictor=identifier", "optimiser=lm", "cost=scaled", "gradient=exact")]
-    if controller.get("online_rate") == 0 and controller.get("predictor") != "model":
-        extras.append("no on-line adaptation")
-    return controller["kind"] + (f" N={n}" if n is not None else "") + (f" ({', '.join(extras)})" if extras else "")
+    """``kind N=n (key=value, ...)``: the settings that differ from the kind's defaults."""
+    kind, n = controller["kind"], controller.get("horizon")
+    registered = KINDS.get(kind)
+    defaults = registered.settings().model_dump(mode="json") if registered is not None else {}
+    extras = []
+    for key, value in controller.items():
+        default = defaults.get(key)
+        if key in ("kind", "horizon") or value == default:
+            continue
+        if isinstance(value, dict) and isinstance(default, dict):
+            extras += [f"{key}.{k}={v}" for k, v in value.items() if v != default.get(k)]
+        else:
+            extras.append(f"{key}={value}")
+    return kind + (f" N={n}" if n is not None else "") + (f" ({', '.join(extras)})" if extras else "")
 
 
 COLUMNS = [
@@ -203,6 +211,7 @@ COLUMNS = [
     "thesis x / y / θ",
     "mse_all x+y",
     "mse_steady x+y",
+    "max pos. error t ≥ 10 s (m)",
     "peak v (m/s)",
     "RMS v−v_r / ω−ω_r",
     "step ms",
@@ -232,12 +241,17 @@ def table_rows(rows: list[dict]) -> list[list[str]]:
                 " / ".join(f"{v:.2e}" for v in thesis) if thesis and horizon_ok else "",
                 _fmt(_sum(m["mse_all"])),
                 _fmt(_sum(m["mse_steady"])),
+                _metres(m["max_abs_error"].get("position_steady")),
                 f"{m['peak']['linear_speed']:.2f}",
                 f"{_fmt(ser['linear'], 3)} / {_fmt(ser['angular'], 3)}" if ser["linear"] is not None else "–",
                 f"{m['compute']['step_ms_median']:.2f}",
             ]
         )
     return out
+
+
+def _metres(value: float | None) -> str:
+    return "–" if value is None else f"{value:.3f}"
 
 
 def _sum(d: dict[str, Any]) -> float | None:
