@@ -29,6 +29,9 @@ def metrics_table(metrics: dict[str, Any], title: str = "metrics") -> Table:
     for key in ("mse", "mse_all", "mse_steady", "max_abs_error"):
         row = metrics[key]
         table.add_row(key, _fmt(row["x"]), _fmt(row["y"]), _fmt(row["theta"]), _fmt(row.get("position")))
+    steady = metrics["max_abs_error"].get("position_steady")
+    if steady is not None:
+        table.add_row("max position error, t ≥ 10 s (m)", "", "", "", _fmt(steady))
     table.add_section()
     peak = metrics["peak"]
     units = {"torque_right": "N m", "torque_left": "N m", "linear_speed": "m/s", "angular_speed": "rad/s"}
