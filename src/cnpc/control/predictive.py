@@ -63,7 +63,7 @@ sg = jax.lax.stop_gradient
 
 
 class Track(NamedTuple):
-    """The reference as the jitted step reads it, padded past its end (it then stands still)."""
+    """The reference as the jitted step reads it, carried on past its end at its last speeds (`pad_track`)."""
 
     pose: jnp.ndarray  # (K + P, 3)
     v: jnp.ndarray  # (K + P,)
@@ -277,11 +277,26 @@ def compiled_step(cfg: Config) -> Any:
 
 
 def pad_track(reference: Any, robot: Any, extra: int) -> Track:
-    """The reference extended by ``extra`` copies of its last sample (`cnpc.trajectory.Reference.window`'s rule)."""
+    """The reference carried on for ``extra`` samples at its last speeds, so the last horizons see a path.
+
+    Beyond its end the reference's pose continues along the arc of its last ``(v, ω)``: θ += ω Ts and
+    p += v Ts sinc(ω Ts / 2) [cos, sin](θ + ω Ts / 2), the exact chord; its speeds carry on too.  Holding
+    the last pose while the speeds carried on (`cnpc.trajectory.Reference.window`'s rule, which the
+    comparators use) asked for two things at once, and the neural methodology's speed rang over the last
+    2 s of every run.
+    """
+    ts, v, w = reference.sample_time, float(reference.v[-1]), float(reference.w[-1])
+    poses = [np.asarray(reference.pose[-1], dtype=float)]
+    for _ in range(extra):
+        x, y, theta = poses[-1]
+        mid, chord = theta + 0.5 * w * ts, v * ts * np.sinc(0.5 * w * ts / np.pi)
+        poses.append(np.array([x + chord * np.cos(mid), y + chord * np.sin(mid), theta + w * ts]))
 
     def pad(a):
-        return jnp.asarray(np.concatenate([a, np.repeat(a[-1:], extra, axis=0)]))
+        return np.concatenate([a, np.repeat(a[-1:], extra, axis=0)])
 
-    tau_id = ffw.inverse_dynamics_torques(reference.v, reference.w, robot, reference.sample_time)
-    weight = ffw.corner_weights(reference.samples, reference.corners)
-    return Track(pad(reference.pose), pad(reference.v), pad(reference.w), pad(tau_id), pad(weight))
+    speeds = pad(reference.v), pad(reference.w)
+    tau_id = ffw.inverse_dynamics_torques(*speeds, robot, ts)  # no acceleration past the end
+    weight = pad(ffw.corner_weights(reference.samples, reference.corners))
+    pose = np.concatenate([reference.pose, np.stack(poses[1:])])
+    return Track(*(jnp.asarray(a) for a in (pose, *speeds, tau_id, weight)))
