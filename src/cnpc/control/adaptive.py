@@ -122,7 +122,7 @@ class PidSettings(PredictiveSettings):
         Every gain stays within ±gain_limit (100).
     anchor : float
         Weight of ``‖p − p₀‖²`` in the cost, the gains' distance from their
-        initial values (0.1).  Without it the gains that minimise each
+        initial values (1).  Without it the gains that minimise each
         sample's cost wander to extremes where the law, applied to the next
         sample's errors, saturates both wheels.
     mixing : {"differential", "thesis"}
@@ -140,7 +140,7 @@ class PidSettings(PredictiveSettings):
     """
 
     kind: Literal["pid"] = "pid"
-    anchor: float = Field(0.1, ge=0, le=1e6)
+    anchor: float = Field(1.0, ge=0, le=1e6)
     error_scale: tuple[float, ...] = Field((1.0, 1.0, 1.0), min_length=3, max_length=3)
     initial_gains: tuple[float, ...] = Field((1.0, 0.1, 0.2), min_length=3, max_length=3)
     gain_limit: float = Field(100.0, gt=0, le=1e6)
