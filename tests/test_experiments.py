@@ -127,3 +127,18 @@ def test_a_bad_grid_is_refused(tmp_path):
     done = cnpc_cli("sweep", "--grid", "controller.horizon", cwd=tmp_path)
     assert done.returncode == 2 and done.stderr.startswith("error: --grid") and "Traceback" not in done.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    ("name", "kinds"),
+    [("variants", {"lemniscate", "circle", "square"}), ("limit", {"lemniscate", "circle", "square"}),
+     ("untuned", {"lemniscate", "circle", "waypoints"})],
+)  # fmt: skip
+def test_the_shipped_compare_files_load(name, kinds):
+    from cnpc.scenario import load_scenario
+
+    jobs = spec_jobs(EXAMPLES / "compare" / f"{name}.toml")
+    scenarios = [load_scenario(job["scenario"], job["set"]) for job in jobs]
+    assert len(jobs) >= 15 and {s.trajectory.kind for s in scenarios} == kinds
+    if name == "limit":
+        assert all(s.robot.limit_wheel_speed for s in scenarios)
