@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from functools import partial
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -48,6 +47,7 @@ from pydantic import Field
 from cnpc._jax import jax, jnp
 from cnpc.control.base import speed_estimate
 from cnpc.control.optimiser import levenberg_marquardt
+from cnpc.identify.model import save_npz
 from cnpc.nn.mlp import MlpParams, init_mlp, mlp
 from cnpc.robot import RobotParams, wheel_torques
 from cnpc.settings import Settings
@@ -359,13 +359,9 @@ def load_or_train_feedforward(folder: Path, key: str, train: Any) -> tuple[Feedf
             pass
     ff, report = train()
     arrays = {name: np.asarray(getattr(ff.params, name)) for name in MlpParams._fields}
-    folder.mkdir(parents=True, exist_ok=True)
-    tmp = folder / f".{key}.tmp-{os.getpid()}.npz"
+    arrays.update(in_mean=np.asarray(ff.in_mean), in_std=np.asarray(ff.in_std), report=np.array(json.dumps(report)))
     try:
-        np.savez(tmp, in_mean=np.asarray(ff.in_mean), in_std=np.asarray(ff.in_std), report=json.dumps(report), **arrays)
-        tmp.replace(path)
+        save_npz(path, **arrays)
     except OSError:
         pass  # a cache that cannot be written costs only the next run's training
-    finally:
-        tmp.unlink(missing_ok=True)
     return ff, report

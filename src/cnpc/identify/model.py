@@ -31,6 +31,20 @@ from cnpc.settings import Settings, first_problem, shape_problem
 FILE_VERSION = 1
 
 
+def save_npz(path: str | Path, **arrays: np.ndarray) -> Path:
+    """``np.savez`` to ``path``, written whole beside it and then moved into place (never half a file)."""
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = target.with_name(f".{target.name}.tmp-{os.getpid()}")
+    try:
+        with tmp.open("wb") as fh:
+            np.savez(fh, **arrays)
+        tmp.replace(target)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return target
+
+
 class IdentifierError(CnpcError, ValueError):
     """An identifier file is corrupt, or was trained for another robot or settings."""
 
@@ -107,15 +121,7 @@ class Identifier:
             "robot": self.robot.model_dump(),
             "meta": self.meta,
         }
-        target.parent.mkdir(parents=True, exist_ok=True)
-        tmp = target.with_name(f".{target.name}.tmp-{os.getpid()}")
-        try:
-            with tmp.open("wb") as fh:
-                np.savez(fh, header=np.array(json.dumps(header, allow_nan=False)), **arrays)
-            tmp.replace(target)
-        finally:
-            tmp.unlink(missing_ok=True)
-        return target
+        return save_npz(target, header=np.array(json.dumps(header, allow_nan=False)), **arrays)
 
     @classmethod
     def load(cls, path: str | Path, robot: RobotParams | None = None, sample_time: float | None = None) -> Identifier:

@@ -131,7 +131,7 @@ def window_speeds(patterns: Patterns, ts: float, window: int) -> np.ndarray:
     stays below it throughout, not only where the window starts (a window that
     starts slow and then accelerates to 1.5 m/s belongs with the fast ones).
     """
-    before = np.abs(mean_speeds(patterns.q_prev, patterns.q, ts)[:, 0])
+    before = np.abs(pattern_speeds(patterns, ts)[:, 0])
     during = np.abs(mean_speeds(patterns.q, patterns.q_next, ts)[:, 0])
     starts = window_starts(patterns.count, window)
     inside = np.max(np.stack([during[starts + i] for i in range(window)]), axis=0)
