@@ -58,24 +58,30 @@ def test_lemniscate_run(benchmark, kind):
 
 def _identifier(scenario):
     from cnpc.identify import load_or_train
-    from cnpc.pipeline import build_plant
+    from cnpc.pipeline import identifier_plant
 
-    return load_or_train(build_plant(scenario), scenario.identifier, scenario.simulation.seed)
+    return load_or_train(identifier_plant(scenario), scenario.identifier, scenario.simulation.seed)
 
 
+@pytest.mark.parametrize("limited", [False, True], ids=["free", "limited"])
 @pytest.mark.parametrize("kind", ["kanayama", "nmpc", "neural", "pid", "inverse-dynamics"])
-def test_controller_step(benchmark, kind):
+def test_controller_step(benchmark, kind, limited):
     """One controller step on the lemniscate at k = 10, from a state reached by a real run (N = 5).
 
     The predictive kinds adapt on-line (identifier and feedforward network)
     in every step; their compilation is done by the warm-up run (and timed
-    apart in ``test_predictive_compile``).
+    apart in ``test_predictive_compile``).  ``limited``: under the servos'
+    wheel-speed limit, where the predictive kinds run the speed governor,
+    the law's second warm start and three coast samples (issue 16: ≤ 1 ms
+    median for ``neural``).
     """
     from cnpc.control.registry import build_controller
     from cnpc.pipeline import build_plant
     from cnpc.simulate import simulate
 
-    scenario = cnpc.load_scenario({"controller": {"kind": kind}, "simulation": {"samples": 11}})
+    scenario = cnpc.load_scenario(
+        {"controller": {"kind": kind}, "simulation": {"samples": 11}, "robot": {"limit_wheel_speed": limited}}
+    )
     ident = _identifier(scenario) if kind in ("neural", "pid", "inverse-dynamics") else None
     ctrl = build_controller(scenario.controller, scenario.robot, 0.5, scenario.simulation.disturbance, ident)
     ref = scenario.reference()

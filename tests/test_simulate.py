@@ -148,6 +148,11 @@ def test_tuned_gains_are_plotted(default_identifier):
     assert len(top.lines) == 9  # Kp, Ki, Kd for x, y, θ (Figs. 5.23–5.24)
     np.testing.assert_allclose(top.lines[0].get_ydata(), result.info["kp_x"])
     assert len(bottom.lines) == 2
+    neural = cnpc.run({"simulation": {"samples": 12}})
+    top, _ = plot_tuning(neural)  # the neural methodology tunes its feedback torques
+    assert len(top.lines) == 2
+    fb = neural.torques[:, 0] - neural.info["tau_ref_right"]
+    np.testing.assert_allclose(top.lines[0].get_ydata(), fb)
 
 
 def test_obstacles_are_measured():

@@ -131,7 +131,7 @@ def run_job(job: Job) -> dict[str, Any]:
 
 def prepare(jobs: list[Job]) -> None:
     """Train (or find) every identifier the jobs need, once, before the pool reads the cache."""
-    from cnpc.pipeline import build_plant
+    from cnpc.pipeline import identifier_plant
     from cnpc.scenario import load_scenario
 
     seen = set()
@@ -142,7 +142,7 @@ def prepare(jobs: list[Job]) -> None:
             continue  # reported by the job itself
         if not needs_identifier(scenario.controller):
             continue
-        plant = build_plant(scenario)
+        plant = identifier_plant(scenario)
         key = (plant.robot, plant.disturbance, plant.sample_time, scenario.identifier, scenario.simulation.seed)
         if key not in seen:
             seen.add(key)
@@ -214,6 +214,8 @@ COLUMNS = [
     "max pos. error t ≥ 10 s (m)",
     "peak v (m/s)",
     "RMS v−v_r / ω−ω_r",
+    "ringing Δ²v / Δ²ω / rev.",
+    "peak wheel (m/s)",
     "step ms",
 ]
 
@@ -244,10 +246,18 @@ def table_rows(rows: list[dict]) -> list[list[str]]:
                 _metres(m["max_abs_error"].get("position_steady")),
                 f"{m['peak']['linear_speed']:.2f}",
                 f"{_fmt(ser['linear'], 3)} / {_fmt(ser['angular'], 3)}" if ser["linear"] is not None else "–",
+                _ringing(m.get("ringing")),
+                f"{m['peak']['wheel_speed']:.3f}",
                 f"{m['compute']['step_ms_median']:.2f}",
             ]
         )
     return out
+
+
+def _ringing(ring: dict[str, Any] | None) -> str:
+    if not ring or ring.get("linear") is None:
+        return "–"
+    return f"{_fmt(ring['linear'], 3)} / {_fmt(ring['angular'], 3)} / {ring['reversals']}"
 
 
 def _metres(value: float | None) -> str:

@@ -81,6 +81,39 @@ def speed_error_rms(result: RunResult) -> dict[str, float | None]:
     return {"linear": float(np.sqrt(np.mean(dv**2))), "angular": float(np.sqrt(np.mean(dw**2)))}
 
 
+def ringing(speeds: np.ndarray, reference_v: np.ndarray) -> dict[str, float | int | None]:
+    """How much the speeds ring over the whole run, the transient included.
+
+    ``linear`` and ``angular``: the RMS of the second difference
+    ``s(k+1) − 2 s(k) + s(k−1)`` of v (m/s) and ω (rad/s) at the samples, zero
+    for speeds that change linearly and ``4 a`` for a period-2 alternation ±a
+    round any mean; ``reversals``: the samples where v changes
+    sign while v_r keeps its own (strictly: ``v(k−1) v(k) < 0`` and
+    ``v_r(k−1) v_r(k) > 0``), a robot backing up while its reference does not.
+    None (and 0 reversals) for a run shorter than three samples.
+
+    Parameters
+    ----------
+    speeds : array, shape (K, 2)
+        ``[v, ω]`` at the samples.
+    reference_v : array, shape (K,)
+
+    Examples
+    --------
+    >>> r = ringing(np.array([[0.3, 0.0], [-0.1, 0.0], [0.3, 0.0], [-0.1, 0.0]]), np.full(4, 0.1))
+    >>> round(r["linear"], 12), r["angular"], r["reversals"]
+    (0.8, 0.0, 3)
+    """
+    s = np.asarray(speeds, dtype=float)
+    v_r = np.asarray(reference_v, dtype=float)
+    if s.shape[0] < 3:
+        return {"linear": None, "angular": None, "reversals": 0}
+    d2 = s[2:] - 2 * s[1:-1] + s[:-2]
+    rms = np.sqrt(np.mean(d2**2, axis=0))
+    reversals = int(np.sum((s[1:, 0] * s[:-1, 0] < 0) & (v_r[1:] * v_r[:-1] > 0)))
+    return {"linear": float(rms[0]), "angular": float(rms[1]), "reversals": reversals}
+
+
 def _replans(result: RunResult, errors: np.ndarray) -> list[dict[str, Any]]:
     """Each detour of the cognitive layer (Tables 6.1–6.3) with the MSE over its avoidance window."""
     if result.plan is None:
@@ -107,6 +140,7 @@ def compute_metrics(result: RunResult) -> dict[str, Any]:
 
     Keys: ``samples``, ``sample_time``, ``controller``, ``mse``, ``mse_all``,
     ``speed_error_rms`` (``linear``, m/s, and ``angular``, rad/s, over t ≥ 10 s),
+    ``ringing`` (the whole run's ``linear``, ``angular`` and ``reversals``: `ringing`),
     ``mse_steady`` (each ``{"x", "y", "theta"}``), ``max_abs_error``
     (``x, y, theta, position``, and ``position_steady`` over t ≥ 10 s), ``peak`` (``torque_right, torque_left,
     linear_speed, angular_speed, wheel_speed``), ``obstacles``
@@ -166,6 +200,7 @@ def compute_metrics(result: RunResult) -> dict[str, Any]:
         },
         "obstacles": obstacle_metrics(result.pose, result.robot, result.obstacles),
         "speed_error_rms": speed_error_rms(result),
+        "ringing": ringing(result.speeds, ref.v),
         "path_length": float(np.sum(np.hypot(*np.diff(result.pose[:, :2], axis=0).T))),
         "reference_length": ref.length(),
         "control_energy": float(np.sum(tau**2)),

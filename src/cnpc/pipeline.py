@@ -36,6 +36,19 @@ def build_plant(scenario: Scenario) -> Plant:
     return Plant(scenario.robot, sim.disturbance, sim.sample_time, sim.integrator, sim.substeps)
 
 
+def identifier_plant(scenario: Scenario) -> Plant:
+    """The robot the posture identifier is trained on: the scenario's, without the servos' speed clip.
+
+    Beyond the clip the clipped robot's poses do not depend on the torques, so an identifier trained on
+    it has no gradient there and never predicts a speed past the limit, and a limit in the predictive
+    problem would never act.  The unclipped robot's identifier is right on both sides of the limit, and
+    the controllers keep the robot inside it, where the two robots agree (docs/thesis.md, D7).
+    """
+    plant = build_plant(scenario)
+    robot = plant.robot.model_copy(update={"limit_wheel_speed": False})
+    return dataclasses.replace(plant, robot=robot)
+
+
 def _scenario(scenario: Scenario | str | Path | dict[str, Any] | None) -> Scenario:
     return scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
 
@@ -100,10 +113,10 @@ def run(
     plant = build_plant(scenario)
     identifier = None
     if needs_identifier(scenario.controller):
-        seed = scenario.simulation.seed
-        if on_training is not None and not cache_path(plant, scenario.identifier, seed, cache_dir).exists():
+        seed, learner = scenario.simulation.seed, identifier_plant(scenario)
+        if on_training is not None and not cache_path(learner, scenario.identifier, seed, cache_dir).exists():
             on_training()
-        identifier = load_or_train(plant, scenario.identifier, seed, cache_dir, training_progress)
+        identifier = load_or_train(learner, scenario.identifier, seed, cache_dir, training_progress)
     controller = build_controller(
         scenario.controller,
         scenario.robot,
@@ -130,12 +143,12 @@ def identify(
 ) -> tuple[Identifier, TrainingReport, dict[str, Patterns]]:
     """Train the posture identifier (chapter 4) on the robot of ``scenario``.
 
-    Uses the scenario's ``[robot]``, its plant settings (sample time,
-    disturbance, integrator) and ``[identifier]``; the seed is
-    ``identifier.seed`` or else ``simulation.seed``.  See `cnpc.identify.train`.
+    Uses the scenario's ``[robot]`` without the speed clip (`identifier_plant`: the identifier the
+    controllers use), its plant settings (sample time, disturbance, integrator) and ``[identifier]``;
+    the seed is ``identifier.seed`` or else ``simulation.seed``.  See `cnpc.identify.train`.
     """
     scenario = _scenario(scenario)
-    return train(build_plant(scenario), scenario.identifier, scenario.simulation.seed, progress)
+    return train(identifier_plant(scenario), scenario.identifier, scenario.simulation.seed, progress)
 
 
 def export_boebot(

@@ -135,7 +135,12 @@ def plot_speeds(result: RunResult, axes: tuple[Axes, Axes] | None = None) -> tup
     top.plot(result.t, result.reference.v, "--", color="tab:gray", label="v_r")
     if result.robot.limit_wheel_speed:
         for sign in (1, -1):
-            top.axhline(sign * result.robot.max_speed, color="tab:red", linestyle=":", linewidth=1)
+            top.axhline(sign * result.robot.max_speed, color="tab:red", linestyle=":", linewidth=1,
+                        label="servo limit" if sign > 0 else None)  # fmt: skip
+    if "wheel_limit" in result.info:  # a predictive controller's own bound, w_max
+        for sign in (1, -1):
+            top.axhline(sign * float(result.info["wheel_limit"][0]), color="tab:orange", linestyle="-.",
+                        linewidth=1, label="w_max (controller)" if sign > 0 else None)  # fmt: skip
     top.set_ylabel("speed (m/s)")
     top.set_title(f"{result.reference.name}: speeds")
     top.grid(True, alpha=0.3)
@@ -215,10 +220,11 @@ def plot_identifier(
 
 
 def plot_tuning(result: RunResult, axes: tuple[Axes, Axes] | None = None) -> tuple[Axes, Axes]:
-    """A predictive run's tuned gains against time (top) and its cost before and after each sample's solve.
+    """A predictive run's tuned parameters against time (top) and its cost before and after each sample's solve.
 
-    The PID's nine gains (Figs. 5.23–5.24) or the inverse-dynamics gains k* + Δk (Fig. 5.31); the neural
-    methodology tunes torques, not gains, and shows only the cost.
+    The PID's nine gains (Figs. 5.23–5.24), the inverse-dynamics gains k* + Δk (Fig. 5.31), or the neural
+    methodology's feedback torques τ_fb = τ − τ_ref, what it tunes (Fig. 5.6's control action less the
+    feedforward's).
     """
     if axes is None:
         axes = Figure(figsize=(6.0, 5.0), layout="constrained").subplots(2, 1, sharex=True)
@@ -228,6 +234,9 @@ def plot_tuning(result: RunResult, axes: tuple[Axes, Axes] | None = None) -> tup
             top.plot(result.t, result.info[key], label=key)
     if "lyapunov" in result.info:
         top.plot(result.t, result.info["lyapunov"], "--", color="black", label="V (5.217)")
+    if result.controller not in TUNED and "tau_ref_right" in result.info:
+        for i, wheel in enumerate(("right", "left")):
+            top.plot(result.t, result.torques[:, i] - result.info[f"tau_ref_{wheel}"], label=f"τ_fb {wheel} (N m)")
     top.set_title(f"{result.reference.name}: tuned parameters ({result.controller})")
     top.grid(True, alpha=0.3)
     if top.lines:

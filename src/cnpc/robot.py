@@ -113,8 +113,8 @@ class Disturbance(Settings):
         return self.amplitude * np.sin(self.frequency * np.asarray(t, dtype=float))
 
 
-def wheel_speeds(speeds: np.ndarray, wheel_base: float) -> np.ndarray:
-    """Wheel speeds ``[v_R, v_L]`` (m/s) from body speeds ``[..., v, ω]`` (3.6, 3.7).
+def wheel_speeds(speeds: np.ndarray, wheel_base: float, xp: Any = np) -> np.ndarray:
+    """Wheel speeds ``[v_R, v_L]`` (m/s) from body speeds ``[..., v, ω]`` (3.6, 3.7), NumPy or ``xp``.
 
     Parameters
     ----------
@@ -132,15 +132,15 @@ def wheel_speeds(speeds: np.ndarray, wheel_base: float) -> np.ndarray:
     >>> wheel_speeds(np.array([0.1, 1.0]), 0.1)
     array([0.15, 0.05])
     """
-    s = np.asarray(speeds, dtype=float)
+    s = xp.asarray(speeds, dtype=float)
     half = 0.5 * wheel_base * s[..., 1]
-    return np.stack([s[..., 0] + half, s[..., 0] - half], axis=-1)
+    return xp.stack([s[..., 0] + half, s[..., 0] - half], axis=-1)
 
 
-def body_speeds(wheels: np.ndarray, wheel_base: float) -> np.ndarray:
+def body_speeds(wheels: np.ndarray, wheel_base: float, xp: Any = np) -> np.ndarray:
     """Body speeds ``[v, ω]`` from wheel speeds ``[v_R, v_L]`` (3.6, 3.7); inverse of `wheel_speeds`."""
-    w = np.asarray(wheels, dtype=float)
-    return np.stack([0.5 * (w[..., 0] + w[..., 1]), (w[..., 0] - w[..., 1]) / wheel_base], axis=-1)
+    w = xp.asarray(wheels, dtype=float)
+    return xp.stack([0.5 * (w[..., 0] + w[..., 1]), (w[..., 0] - w[..., 1]) / wheel_base], axis=-1)
 
 
 def body_torques(torques: np.ndarray, robot: RobotParams) -> np.ndarray:

@@ -42,6 +42,13 @@ def metrics_table(metrics: dict[str, Any], title: str = "metrics") -> Table:
         table.add_row(
             "speed error RMS, t ≥ 10 s (m/s, rad/s)", _fmt(speed.get("linear")), _fmt(speed.get("angular")), "", ""
         )
+    ring = metrics.get("ringing")
+    if isinstance(ring, dict) and ring.get("linear") is not None:
+        table.add_row(
+            "ringing: RMS Δ²v, Δ²ω (m/s, rad/s); v reversals", _fmt(ring["linear"]), _fmt(ring["angular"]),
+            _fmt(ring["reversals"]), "",
+        )  # fmt: skip
+    table.add_row("peak wheel speed (m/s)", _fmt(peak["wheel_speed"]), "", "", "")
     for name in ("path_length", "control_energy", "torque_smoothness", "saturated_fraction"):
         table.add_row(name, _fmt(metrics[name]), "", "", "")
     obstacles = metrics["obstacles"]

@@ -18,6 +18,7 @@ from pydantic import Field
 from cnpc._jax import default_cache_dir, jax, jnp
 from cnpc.control import feedforward as ffw
 from cnpc.control import methods, predictive
+from cnpc.control.limits import SpeedLimits
 from cnpc.control.predictor import make_predictor
 from cnpc.identify.model import Identifier
 from cnpc.robot import RobotParams
@@ -42,9 +43,13 @@ class PredictiveSettings(Settings):
     ----------
     horizon : int
         N, samples whose feedback is optimised (5; 1 to 10).
-    coast : int
+    coast : int, optional
         Samples predicted after the horizon with the reference torques alone
-        and weighted like the others (1; 0 to 5; ``cost = "scaled"`` only).
+        and weighted like the others (0 to 5; ``cost = "scaled"`` only).
+        Default 1, and 3 under a wheel-speed limit (``max_wheel_speed``),
+        where braking a turn takes two or three samples: with one, the
+        square's corners overshot by up to 0.5 rad on two of three
+        identifiers (docs/thesis.md, D7).
     predictor : {"identifier", "model"}
         The learned identifier (default) or the nominal plant equations
         without the disturbance, the perfect-predictor reference.
@@ -72,11 +77,24 @@ class PredictiveSettings(Settings):
         DESIGN.md decision 13).  Inactive where the data cover the motion.
     position_scale, angle_scale : float
         ℓ (m) and α (rad) of the scaled cost (0.05, 0.1).
+    max_wheel_speed : float, optional
+        w_max, m/s: every predicted sample ends with both wheels within
+        ±w_max (the speed governor, `cnpc.control.limits`).  Default: none
+        on an unlimited plant, ``speed_margin × robot.max_speed`` when
+        ``robot.limit_wheel_speed`` is true.  Set it on the unlimited plant to
+        keep the robot below a speed (the thesis's "never above 0.165 m/s").
+    speed_margin : float
+        The default w_max's fraction of the servos' limit (0.95): clear of
+        the clip by more than the disturbance moves a wheel in a sample
+        (0.01 m/s² × 0.5 s), so the plant never clips and the unclipped
+        identifier stays right.  On the clip both wheels saturate and no
+        differential torque turns the robot; at 0.9 the robot is slower to
+        catch up with the circle (late error 0.11 m) and the square (docs/thesis.md, D7).
     feedforward : FeedforwardSettings
     """
 
     horizon: int = Field(5, ge=1, le=10)
-    coast: int = Field(1, ge=0, le=5)
+    coast: int | None = Field(None, ge=0, le=5)
     predictor: Literal["identifier", "model"] = "identifier"
     optimiser: Literal["lm", "thesis"] = "lm"
     cost: Literal["scaled", "thesis"] = "scaled"
@@ -90,12 +108,28 @@ class PredictiveSettings(Settings):
     envelope_weight: float = Field(10.0, ge=0, le=1e6)
     position_scale: float = Field(0.05, gt=0, le=100)
     angle_scale: float = Field(0.1, gt=0, le=10)
+    max_wheel_speed: float | None = Field(None, ge=1e-4, le=100)
+    speed_margin: float = Field(0.95, gt=0.1, le=1)
     feedforward: ffw.FeedforwardSettings = Field(default_factory=ffw.FeedforwardSettings)
 
     @property
     def scaled(self) -> bool:
         """Whether the cost is the scaled one."""
         return self.cost == "scaled"
+
+    def wheel_limit(self, robot: RobotParams) -> float | None:
+        """w_max in force on ``robot`` (m/s), or None (see ``max_wheel_speed``)."""
+        if self.max_wheel_speed is not None:
+            return self.max_wheel_speed
+        return self.speed_margin * robot.max_speed if robot.limit_wheel_speed else None
+
+    def coast_samples(self, robot: RobotParams) -> int:
+        """The coast in force on ``robot`` (see ``coast``; 0 for the thesis's cost)."""
+        if not self.scaled:
+            return 0
+        if self.coast is not None:
+            return self.coast
+        return 1 if self.wheel_limit(robot) is None else 3
 
     @property
     def weights(self) -> tuple[float, float]:
@@ -180,11 +214,17 @@ class InverseDynamicsSettings(PredictiveSettings):
     gain_range: tuple[float, ...] = Field((0.25, 2.0), min_length=2, max_length=2)
 
 
+def _limits(settings: PredictiveSettings, robot: RobotParams, ts: float) -> SpeedLimits | None:
+    w_max = settings.wheel_limit(robot)
+    return None if w_max is None else SpeedLimits(robot, ts, w_max)
+
+
 def _method(settings: PredictiveSettings, robot: RobotParams, ts: float, reference: Reference) -> Any:
     if isinstance(settings, PidSettings):
         gains = tuple(settings.initial_gains)
         scale = tuple(settings.error_scale)
-        return methods.Pid(robot.max_torque, scale, gains, settings.gain_limit, settings.mixing)
+        limits = _limits(settings, robot, ts)
+        return methods.Pid(robot.max_torque, scale, gains, settings.gain_limit, settings.mixing, limits)
     if isinstance(settings, InverseDynamicsSettings):
         v_r = float(np.median(np.abs(reference.v)))
         w_r = float(np.median(np.abs(reference.w)))
@@ -196,7 +236,13 @@ def _method(settings: PredictiveSettings, robot: RobotParams, ts: float, referen
         while hi > 1.0 and methods.loop_radius(tuple(hi * g for g in k), v_r, w_r, ts) >= 1.0:
             hi = 0.9 * hi
         return methods.InverseDynamics(robot, ts, k, tuple(lo * g for g in k), tuple(max(hi, 1.0) * g for g in k))
-    return methods.Neural(settings.horizon, robot.max_torque)
+    limits = _limits(settings, robot, ts)
+    law = None
+    if limits is not None:  # the comparator's law (5.214) with the default k*, the second warm start
+        d = InverseDynamicsSettings()
+        gains = (d.kx, d.ky, d.ktheta)
+        law = methods.InverseDynamics(robot, ts, gains, gains, gains)
+    return methods.Neural(settings.horizon, robot.max_torque, limits, law)
 
 
 class PredictiveController:
@@ -237,7 +283,7 @@ class PredictiveController:
             method=_method(s, self.robot, self.sample_time, reference),
             predictor=predictor,
             horizon=s.horizon,
-            coast=s.coast if s.scaled else 0,
+            coast=s.coast_samples(self.robot),
             q=q,
             r=r,
             speed_weight=s.speed_weight if s.scaled else 0.0,
@@ -257,6 +303,7 @@ class PredictiveController:
             speed_scale=(s.position_scale, 2 * s.angle_scale),
             envelope=envelope,
             envelope_weight=s.envelope_weight,
+            limits=_limits(s, self.robot, self.sample_time),
         )
 
     def reset(self, reference: Reference, initial_pose: np.ndarray) -> dict[str, Any]:
@@ -307,7 +354,8 @@ class PredictiveController:
 
     def flatten(self, cfg: predictive.Config, raw: dict) -> dict[str, float]:
         """The step's info as flat floats: cost, predicted poses, the methodology's tuned parameters."""
-        info = {key: float(raw[key]) for key in ("cost", "cost_start", "steps_kept", "outside_envelope")}
+        keys = ("cost", "cost_start", "steps_kept", "outside_envelope", "predicted_wheel_peak")
+        info = {key: float(raw[key]) for key in keys + ("wheel_limit",) if key in raw}
         info["tau_ref_right"], info["tau_ref_left"] = float(raw["tau_ref_right"]), float(raw["tau_ref_left"])
         predicted = np.asarray(raw["predicted"])
         info["predicted_x"], info["predicted_y"], info["predicted_theta"] = (float(v) for v in predicted[-1])

@@ -7,7 +7,11 @@ feedback torques ``[τ₁, τ₂]`` that are added to the reference torques
 this policy and minimises the cost over p.
 
 ``Neural`` (§5.3.2.1, 5.38–5.50, 5.53–5.88)
-    p = the feedback torque sequence ``τ_fb(k … k+N−1)`` (2N values).
+    p = the feedback torque sequence ``τ_fb(k … k+N−1)`` (2N values).  Under
+    a wheel-speed limit p is that sequence in other coordinates: 2N
+    fractions ``[f_v, f_ω] ∈ [−1, 1]²`` of each sample's feasible end speeds
+    (`cnpc.control.limits.SpeedLimits.from_fractions`), ``τ_fb = τ(f) − τ_ref``,
+    so that the box of p is the limit itself.
 ``Pid`` (§5.3.2.2, 5.89–5.206)
     p = the nine gains ``[Kp, Ki, Kd]`` for x, y and θ; (5.96–5.98)::
 
@@ -16,7 +20,12 @@ this policy and minimises the cost over p.
 
     with the robot-frame errors over ``error_scale`` (m, m, rad: 1, 1, 1 by
     default, the thesis's units) and the bipolar sigmoid's (−1, 1) read in
-    units of max_torque (the thesis leaves that unit open).
+    units of max_torque (the thesis leaves that unit open).  Under a
+    wheel-speed limit it is read in units of w_max, as corrections to the
+    reference's wheel speeds at k+1, made feasible by the governor
+    (`cnpc.control.limits`): a torque read of it asks this light,
+    frictionless robot for metres a second in one sample, which the
+    governor clips, so the gains would have no gradient.
 ``InverseDynamics`` (§5.3.2.3, 5.207–5.305)
     p = the corrections ``Δk = [Δk_x, Δk_y, Δk_θ]`` to the gains k*; the
     velocity law (5.214) with ``k = k* + Δk``::
@@ -38,8 +47,8 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from cnpc._jax import jnp
-from cnpc.control.base import speed_estimate
-from cnpc.robot import RobotParams, wheel_torques
+from cnpc.control.limits import SpeedLimits
+from cnpc.robot import RobotParams, body_speeds, wheel_speeds, wheel_torques
 
 
 class Context(NamedTuple):
@@ -53,6 +62,9 @@ class Context(NamedTuple):
     w_r: jnp.ndarray  # () w_r(k+i)
     v_next: jnp.ndarray  # () v_r(k+i+1)
     w_next: jnp.ndarray  # () w_r(k+i+1)
+    tau_ref: jnp.ndarray  # (2,) the reference torques τ_ref(k+i)
+    speeds: jnp.ndarray  # (2,) [v, ω] at k+i: estimated from the poses (`speed_estimate`) at i = 0, and after
+    # it too without a limit; under one, the end speeds of the governed torques before (`predictive.rollout`)
 
 
 def frame_error(ref: jnp.ndarray, q: jnp.ndarray) -> jnp.ndarray:
@@ -65,10 +77,12 @@ def frame_error(ref: jnp.ndarray, q: jnp.ndarray) -> jnp.ndarray:
 
 @dataclass(frozen=True)
 class Neural:
-    """Neural predictive feedback: p is the feedback torque sequence (2N)."""
+    """Neural predictive feedback: p is the feedback torque sequence (2N), or its fractions under a limit."""
 
     horizon: int
     max_torque: float
+    limits: SpeedLimits | None = None
+    law: Any = None  # under a limit, the stabilising law whose rollout is the second warm start (InverseDynamics)
 
     def size(self) -> int:
         return 2 * self.horizon
@@ -77,12 +91,16 @@ class Neural:
         return np.zeros(self.size())
 
     def bounds(self, tau_ff: jnp.ndarray, p_last: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
-        """The box that keeps every total torque τ_ref + τ_fb within ±max_torque."""
+        """The box that keeps every total torque τ_ref + τ_fb within ±max_torque (under a limit: [−1, 1])."""
+        if self.limits is not None:
+            return -jnp.ones(self.size()), jnp.ones(self.size())
         t = self.max_torque
         return (-t - tau_ff[: self.horizon]).ravel(), (t - tau_ff[: self.horizon]).ravel()
 
     def feedback(self, p: jnp.ndarray, i: int, ctx: Context, carry: Any) -> tuple[jnp.ndarray, Any]:
-        return p[2 * i : 2 * i + 2], carry
+        if self.limits is None:
+            return p[2 * i : 2 * i + 2], carry
+        return self.limits.from_fractions(ctx.speeds, p[2 * i : 2 * i + 2]) - ctx.tau_ref, carry
 
     def shift(self, p: jnp.ndarray) -> jnp.ndarray:
         """The warm start of the next sample: the sequence moved on by one, its last pair repeated."""
@@ -98,6 +116,7 @@ class Pid:
     initial_gains: tuple[float, float, float]
     gain_limit: float
     mixing: str = "thesis"
+    limits: SpeedLimits | None = None
 
     def size(self) -> int:
         return 9
@@ -114,10 +133,19 @@ class Pid:
         e, e_prev = raw / scale, carry / scale
         gains = p.reshape(3, 3)  # rows x, y, θ; columns Kp, Ki, Kd
         net = e * gains[:, 0] + (e + e_prev) * gains[:, 1] + (e - e_prev) * gains[:, 2]
-        u = self.max_torque * jnp.tanh(0.5 * net)
+        h = jnp.tanh(0.5 * net)  # H(netu), the bipolar sigmoid (5.93-5.95)
         if self.mixing == "differential":  # u_x drives both wheels, u_y + u_θ steers
-            return jnp.stack([u[0] + u[1] + u[2], u[0] - u[1] - u[2]]), raw
-        return jnp.stack([u[0] + u[1], u[2]]), raw  # (5.91)-(5.92)
+            wheels = jnp.stack([h[0] + h[1] + h[2], h[0] - h[1] - h[2]])
+        else:
+            wheels = jnp.stack([h[0] + h[1], h[2]])  # (5.91)-(5.92)
+        if self.limits is None:
+            return self.max_torque * wheels, raw
+        # Under a wheel-speed limit the sigmoid's unit is w_max and the pair corrects the reference's wheel
+        # speeds at k+1; the governor turns the corrected speeds into feasible torques.
+        lim, base = self.limits, self.limits.robot.wheel_base
+        target = wheel_speeds(jnp.stack([ctx.v_next, ctx.w_next]), base, jnp) + lim.max_wheel * wheels
+        end = lim.reachable(ctx.speeds, body_speeds(target, base, jnp))
+        return lim.torques(ctx.speeds, end) - ctx.tau_ref, raw
 
     def shift(self, p: jnp.ndarray) -> jnp.ndarray:
         return p
@@ -152,7 +180,7 @@ class InverseDynamics:
         return jnp.stack([v_c, w_c])
 
     def feedback(self, p: jnp.ndarray, i: int, ctx: Context, carry: Any) -> tuple[jnp.ndarray, Any]:
-        speeds = speed_estimate(ctx.q_prev, ctx.q, ctx.tau_prev, self.robot, self.ts, jnp)
+        speeds = ctx.speeds
         target = self.command(p, ctx)
         # The reference torques already supply the reference's own change of speed.
         own = jnp.stack([ctx.v_next - ctx.v_r, ctx.w_next - ctx.w_r])

@@ -33,6 +33,18 @@ marginally stable even on the exact model).  ``cost = "thesis"`` is (5.37)
 as written: ``½ Q Σ ‖e‖² + ½ R Σ ‖τ_fb‖²`` in m, rad and N m, no coast and
 no speed term.
 
+The wheel-speed limit
+---------------------
+With a bound w_max in force (``Config.limits``: under ``robot.limit_wheel_speed``
+or a ``max_wheel_speed`` set), every torque pair of the rollout, the coast's
+included, passes the speed governor (`cnpc.control.limits`), so each
+predicted sample ends with both wheels within ±w_max; the speeds along the
+horizon are the governor's own end speeds, so the predicted torques are
+feasible for the plant whatever the predictor's error.  The feedback
+residual is then the governed torques less τ_ref.  Each sample the solver
+also starts from the stabilising law's solution (`Problem.fallback`) when it
+predicts a lower cost than the shifted previous one.
+
 The gradient
 ------------
 ``gradient = "exact"``: forward-mode autodiff through the whole rollout
@@ -55,9 +67,12 @@ import numpy as np
 
 from cnpc._jax import jax, jnp
 from cnpc.control import feedforward as ffw
+from cnpc.control.base import speed_estimate
+from cnpc.control.limits import SpeedLimits
 from cnpc.control.methods import Context, frame_error
 from cnpc.control.optimiser import gradient_steps, levenberg_marquardt
 from cnpc.geometry import mean_speeds
+from cnpc.robot import wheel_speeds
 
 sg = jax.lax.stop_gradient
 
@@ -114,6 +129,7 @@ class Config:
     speed_scale: tuple[float, float]
     envelope: tuple[float, float]  # the predictor's data envelope |v̄|, |ω̄| (m/s, rad/s; inf: none)
     envelope_weight: float
+    limits: SpeedLimits | None = None  # the wheel-speed governor (None: no limit in the problem)
 
 
 def _thesis_step(cfg: Config, pparams, s, qp, q, tp, tau):
@@ -125,20 +141,29 @@ def _thesis_step(cfg: Config, pparams, s, qp, q, tp, tau):
 
 
 def rollout(
-    cfg: Config, p, pparams, start, ref, v, w, tau_ff, e_prev, p_last
+    cfg: Config, p, pparams, start, ref, v, w, tau_ff, e_prev, p_last, method: Any = None
 ) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
-    """The residuals of J under decision vector p, the predicted poses ``(H, 3)`` and torques ``(H, 2)``."""
+    """The residuals of J under decision vector p, the predicted poses ``(H, 3)`` and torques ``(H, 2)``.
+
+    ``method`` is the policy (default: the methodology's own, ``cfg.method``).
+    """
+    method = cfg.method if method is None else method
     s, qp, q, tp = start
     carry = e_prev
     pose_res, torque_res, speed_res, envelope_res, poses, taus = [], [], [], [], [], []
+    speeds = speed_estimate(qp, q, tp, cfg.robot, cfg.ts, jnp)
     for i in range(cfg.horizon + cfg.coast):
-        ctx = Context(qp, q, tp, ref[i], v[i], w[i], v[i + 1], w[i + 1])
+        ctx = Context(qp, q, tp, ref[i], v[i], w[i], v[i + 1], w[i + 1], tau_ff[i], speeds)
         if i < cfg.horizon:
-            u, carry = cfg.method.feedback(p, i, ctx, carry)
-            torque_res.append(u / cfg.max_torque if cfg.scaled else u)
+            u, carry = method.feedback(p, i, ctx, carry)
         else:
             u = jnp.zeros(2)
         tau = jnp.clip(tau_ff[i] + u, -cfg.max_torque, cfg.max_torque)
+        if cfg.limits is not None:  # every predicted sample ends within the wheel-speed limit
+            tau = cfg.limits.govern(speeds, tau)
+            u = tau - tau_ff[i]  # the feedback the governed torques amount to
+        if i < cfg.horizon:
+            torque_res.append(u / cfg.max_torque if cfg.scaled else u)
         if cfg.exact:
             q_next, s = cfg.predictor.one_step(pparams, s, qp, q, tp, tau)
         else:
@@ -154,7 +179,11 @@ def rollout(
             envelope_res.append(beyond / jnp.asarray(cfg.speed_scale))
         poses.append(q_next)
         taus.append(tau)
+        if cfg.limits is not None:  # the model's end speeds: the torques stay feasible whatever the predictor
+            speeds = cfg.limits.end_speeds(speeds, tau)
         qp, q, tp = q, q_next, tau
+        if cfg.limits is None:
+            speeds = speed_estimate(qp, q, tp, cfg.robot, cfg.ts, jnp)
     parts = [np.sqrt(cfg.q) * jnp.concatenate(pose_res), np.sqrt(cfg.r) * jnp.concatenate(torque_res)]
     if speed_res:
         parts.append(np.sqrt(cfg.speed_weight) * jnp.concatenate(speed_res))
@@ -183,6 +212,7 @@ class Problem(NamedTuple):
     ref: jnp.ndarray  # (H + 1, 3) q_r(k … k+H)
     tau_ff: jnp.ndarray  # (H, 2) τ_ref(k … k+H−1)
     rollout: Any  # p -> (residuals, poses (H, 3), torques (H, 2))
+    fallback: Any = None  # under a limit, a second warm start: the stabilising law's (or the initial gains)
 
 
 def problem(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track: Track) -> Problem:
@@ -212,7 +242,17 @@ def problem(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track:
         return rollout(cfg, p, pparams, start, ref, v, w, tau_ff, e_prev, state.p)
 
     lower, upper = cfg.method.bounds(tau_ff, state.p)
-    return Problem(lambda p: roll(p)[0], lower, upper, pparams, recurrent, q_prev, ref, tau_ff, roll)
+    fallback = None
+    if cfg.limits is not None:  # the stabilising law's solution, the way out of a bad local minimum
+        law = getattr(cfg.method, "law", None)
+        if law is None:
+            fallback = jnp.asarray(cfg.method.initial())
+        else:
+            p_law = jnp.zeros(law.size())
+            _, _, law_taus = rollout(cfg, p_law, pparams, start, ref, v, w, tau_ff, e_prev, state.p, law)
+            speeds = speed_estimate(q_prev, pose, state.tau_prev, cfg.robot, cfg.ts, jnp)
+            fallback = cfg.limits.fractions(speeds, law_taus[: cfg.horizon]).ravel()
+    return Problem(lambda p: roll(p)[0], lower, upper, pparams, recurrent, q_prev, ref, tau_ff, roll, fallback)
 
 
 def step(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track: Track) -> tuple[State, jnp.ndarray, dict]:
@@ -236,10 +276,14 @@ def step(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track: Tr
         ``info`` holds JAX scalars and small arrays: cost, predicted poses, gains.
     """
     prob = problem(cfg, state, pose, k, track)
+    p0 = state.p
+    if prob.fallback is not None:  # start from whichever warm start predicts the lower cost
+        r_warm, r_law = prob.residual(jnp.clip(p0, prob.lower, prob.upper)), prob.residual(prob.fallback)
+        p0 = jnp.where(r_law @ r_law < r_warm @ r_warm, prob.fallback, p0)
     if cfg.optimiser == "lm":
-        sol = levenberg_marquardt(prob.residual, state.p, prob.lower, prob.upper, cfg.iterations)
+        sol = levenberg_marquardt(prob.residual, p0, prob.lower, prob.upper, cfg.iterations)
     else:
-        sol = gradient_steps(prob.residual, state.p, prob.lower, prob.upper, cfg.iterations, cfg.rate)
+        sol = gradient_steps(prob.residual, p0, prob.lower, prob.upper, cfg.iterations, cfg.rate)
     _, poses, taus = prob.rollout(sol.p)
     tau = taus[0]
     ref, tau_ff = prob.ref, prob.tau_ff
@@ -255,7 +299,9 @@ def step(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track: Tr
         prob.pparams, prob.recurrent, prob.q_prev, pose, state.tau_prev, tau, ff, tau_ff[0], cfg.method.shift(sol.p),
         e_now,
     )  # fmt: skip
-    speeds = mean_speeds(jnp.vstack([pose[None], poses[:-1]]), poses, cfg.ts, jnp)
+    starts = jnp.vstack([pose[None], poses[:-1]])
+    speeds = mean_speeds(starts, poses, cfg.ts, jnp)
+    ends = jnp.stack([speed_estimate(starts[i], poses[i], taus[i], cfg.robot, cfg.ts, jnp) for i in range(len(taus))])
     info = {
         "cost": sol.cost,
         "cost_start": sol.initial_cost,
@@ -266,7 +312,10 @@ def step(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track: Tr
         "params": sol.p,
         "error": e_now,
         "outside_envelope": jnp.any(jnp.abs(speeds) > jnp.asarray(cfg.envelope)).astype(jnp.float64),
+        "predicted_wheel_peak": jnp.max(jnp.abs(wheel_speeds(ends, cfg.robot.wheel_base, jnp))),
     }
+    if cfg.limits is not None:
+        info["wheel_limit"] = jnp.asarray(cfg.limits.max_wheel)
     return new, tau, info
 
 
