@@ -132,7 +132,7 @@ def test_a_bad_grid_is_refused(tmp_path):
 @pytest.mark.parametrize(
     ("name", "kinds"),
     [("variants", {"lemniscate", "circle", "square"}), ("limit", {"lemniscate", "circle", "square"}),
-     ("untuned", {"lemniscate", "circle", "waypoints"})],
+     ("untuned", {"lemniscate", "circle", "waypoints"}), ("untuned-limit", {"lemniscate", "circle", "waypoints"})],
 )  # fmt: skip
 def test_the_shipped_compare_files_load(name, kinds):
     from cnpc.scenario import load_scenario
@@ -140,5 +140,5 @@ def test_the_shipped_compare_files_load(name, kinds):
     jobs = spec_jobs(EXAMPLES / "compare" / f"{name}.toml")
     scenarios = [load_scenario(job["scenario"], job["set"]) for job in jobs]
     assert len(jobs) >= 15 and {s.trajectory.kind for s in scenarios} == kinds
-    if name == "limit":
+    if name.endswith("limit"):
         assert all(s.robot.limit_wheel_speed for s in scenarios)

@@ -122,7 +122,8 @@ def test_ringing_is_the_second_difference_and_the_reversals():
 @pytest.mark.parametrize("kind", ["neural", "pid", "inverse-dynamics"])
 def test_the_predicted_wheel_speeds_stay_within_the_bound(kind):
     # On the exact model the predicted poses and the governor's speeds agree: the bound holds on every
-    # predicted sample of every solve, not only on the applied one.
+    # predicted sample of every solve, not only on the applied one.  The peak is read back from the
+    # predicted poses (`speed_estimate`), exact on an arc and within a few mm/s where ω changes in a sample.
     run = cnpc.run(
         {
             "robot": {"limit_wheel_speed": True},
@@ -133,7 +134,7 @@ def test_the_predicted_wheel_speeds_stay_within_the_bound(kind):
     )
     w_max = 0.95 * 0.165
     assert np.all(run.info["wheel_limit"] == pytest.approx(w_max))
-    assert np.max(run.info["predicted_wheel_peak"]) <= w_max + 1e-9
+    assert np.max(run.info["predicted_wheel_peak"]) <= w_max + 3e-3
     assert run.metrics["peak"]["wheel_speed"] <= w_max + 0.01  # the disturbance moves a wheel ≤ 0.005 m/s
 
 
