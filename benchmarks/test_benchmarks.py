@@ -12,7 +12,9 @@ step of every controller (N = 5) in the same run, for their ratios;
 ``benchmarks/nmpc_step.py`` gives medians and p95 at N = 5 and 10.  Issue 8:
 one predictive step at N = 5 with on-line adaptation ≤ 1 ms median, its
 compilation apart (``test_predictive_compile``), and ``cnpc run`` of the
-default scenario with a cached identifier ≤ 5 s.
+default scenario with a cached identifier ≤ 5 s.  Issue 16: the step under the
+servos' wheel-speed limit (``test_controller_step[...-limited]``) beside the
+free one, in the same run, for the constraint's cost as a ratio.
 """
 
 from __future__ import annotations
