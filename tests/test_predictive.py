@@ -121,7 +121,8 @@ def test_pid_law_is_5_96_with_its_wheel_mixing(mixing):
     method = methods.Pid(tau_max, (1.0, 1.0, 1.0), (1.0, 0.1, 0.2), 100.0, mixing)
     gains = jnp.array([2.0, 0.5, 0.1, -1.0, 0.2, 0.3, 0.5, 0.0, 1.0])  # rows x, y, θ: Kp, Ki, Kd
     z = jnp.zeros(())
-    ctx = methods.Context(jnp.zeros(3), jnp.zeros(3), jnp.zeros(2), jnp.array([0.1, 0.2, 0.3]), z, z, z, z, jnp.zeros(2), jnp.zeros(2))
+    zero2 = jnp.zeros(2)
+    ctx = methods.Context(jnp.zeros(3), jnp.zeros(3), zero2, jnp.array([0.1, 0.2, 0.3]), z, z, z, z, zero2, zero2)
     e_prev = jnp.array([0.05, -0.1, 0.2])
     tau, carry = method.feedback(gains, 0, ctx, e_prev)
     # (5.96-5.98) by hand: netu = e Kp + (e + e_prev) Ki + (e - e_prev) Kd; u = tau_max (2 / (1 + exp(-netu)) - 1)

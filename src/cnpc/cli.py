@@ -18,7 +18,7 @@ import sys
 import warnings
 from pathlib import Path
 from types import FrameType
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from rich.console import Console
@@ -49,16 +49,30 @@ class Interrupts:
     def __init__(self) -> None:
         self.received: int | None = None
         self._previous: dict[int, object] = {}
+        self._unraisable = sys.unraisablehook
 
     def install(self) -> None:
         """Take over SIGINT and SIGTERM for the rest of the command."""
         for signum in (signal.SIGINT, signal.SIGTERM):
             self._previous[signum] = signal.signal(signum, self._handle)
+        self._unraisable = sys.unraisablehook
+        sys.unraisablehook = self._drop_own
 
     def restore(self) -> None:
         """Give SIGINT and SIGTERM back to the handlers they had before `install`."""
         for signum, handler in self._previous.items():
             signal.signal(signum, handler)
+        sys.unraisablehook = self._unraisable
+
+    def _drop_own(self, unraisable: Any) -> None:
+        """Our signal's exception dropped in a finaliser or a gc callback is remembered: print no traceback.
+
+        JAX runs a gc callback often; a signal landing in it printed "Exception ignored in
+        _xla_gc_callback" with a traceback before `check` raised it again.
+        """
+        if isinstance(unraisable.exc_value, (KeyboardInterrupt, Terminated)) and self.received is not None:
+            return
+        self._unraisable(unraisable)
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
         self.received = signum
