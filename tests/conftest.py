@@ -6,6 +6,9 @@ import tempfile
 import pytest
 from hypothesis import settings
 
+# No on-disk XLA cache for the suite and its CLI subprocesses (see cnpc._jax): set before cnpc is imported.
+os.environ["CNPC_JAX_CACHE"] = "0"
+
 settings.register_profile("cnpc", derandomize=True, deadline=None, print_blob=True)
 settings.load_profile("cnpc")
 

@@ -1,5 +1,11 @@
 """``python -m cnpc``: the same as the ``cnpc`` command."""
 
-from cnpc.cli import entry
+import os
+import signal
+
+try:
+    from cnpc.cli import entry
+except KeyboardInterrupt:  # Ctrl-C before cnpc's handlers are installed: leave as they would, silently
+    os._exit(128 + signal.SIGINT)
 
 entry()

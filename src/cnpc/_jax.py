@@ -28,8 +28,11 @@ def default_cache_dir() -> Path:
 jax.config.update("jax_enable_x64", True)
 # Compiled programs are kept on disk beside the identifiers: a second run of a
 # scenario skips XLA's compilation of the controller step and the feedforward
-# training (measured: a 100-sample run from 9.8 s to 4.5 s).
-jax.config.update("jax_compilation_cache_dir", str(default_cache_dir() / "xla"))
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+# training (measured: a 100-sample run from 9.8 s to 4.5 s).  ``CNPC_JAX_CACHE=0`` keeps them in memory only
+# (the test suite does: twice this session a full run aborted inside XLA's serialisation of an executable for
+# the on-disk cache, while other processes shared that cache).
+if os.environ.get("CNPC_JAX_CACHE", "1") != "0":
+    jax.config.update("jax_compilation_cache_dir", str(default_cache_dir() / "xla"))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 
 __all__ = ["jax", "jnp"]
