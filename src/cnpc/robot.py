@@ -5,7 +5,7 @@ State and units
 The plant state is a ``(5,)`` array ``[x, y, θ, v, ω]``: the pose of the
 axle's midpoint *c* in the world frame (m, m, rad) and the body speeds (m/s,
 rad/s).  Torques are ``(2,)`` arrays ``[τ_R, τ_L]`` in N m, right wheel first
-(DESIGN.md, *Conventions*), held constant over one sample.
+(docs/thesis.md, D1), held constant over one sample.
 
 Equations
 ---------
@@ -56,7 +56,7 @@ class RobotParams(Settings):
         M, kg (Table 7.1: 0.65).
     inertia : float
         I about the vertical axis through *c*, kg m² (Table 7.1: 0.36, kept as
-        printed although a robot this size has about 1e-3; DESIGN.md decision 6).
+        printed although a robot this size has about 1e-3; docs/thesis.md, D10).
     wheel_base : float
         L, distance between the wheels, m (0.105).
     wheel_radius : float

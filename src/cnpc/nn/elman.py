@@ -18,7 +18,7 @@ Linear outputs (4.7, 4.8)::
 Shapes: G is ``(ni,)``, VH ``(nh, ni)``, VC ``(nh, nh)``, Vb ``(nh,)``,
 W ``(no, nh)``, Wb ``(no,)``.  The recurrent state is the pair
 ``(h°(k−1), h(k−1))``; it is passed in and returned, never stored, so a
-rollout never mutates the network (DESIGN.md, *Contracts*).
+rollout never mutates the network (as no controller step mutates its controller: `cnpc.control.base`).
 """
 
 from __future__ import annotations

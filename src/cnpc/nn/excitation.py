@@ -1,4 +1,4 @@
-"""Excitation signals for identifying the robot (§4.3.1, §4.4; DESIGN.md decision 10).
+"""Excitation signals for identifying the robot (§4.3.1, §4.4; docs/thesis.md, D19).
 
 Torque drives acceleration, so an open-loop torque sequence makes the speed a
 random walk and soon leaves the region the controllers use.  The default
@@ -37,8 +37,8 @@ class ExcitationSettings(Settings):
     max_speed : float
         Linear speed set-points are drawn in [−0.3 max_speed, max_speed], m/s
         (1.5: the predictive controllers sprint past 1 m/s to close an initial
-        offset, and a model is only good where its data went; DESIGN.md
-        decision 13).
+        offset, and a model is only good where its data went; docs/thesis.md,
+        chapter 5, the identifier's envelope).
     max_turn : float
         Angular speed set-points in ±max_turn, rad/s (2.0).
     hold : tuple of int

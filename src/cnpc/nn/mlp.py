@@ -9,7 +9,7 @@ One hidden layer of bipolar sigmoids and linear outputs (5.1–5.5)::
     τ_ref(k) = W h(k) − Wb           (2,) = [τ_ref1 (right), τ_ref2 (left)]
 
 with a bias input of −1, as the identifier's cell.  Z(k) is the normalised
-input vector (DESIGN.md decision 3; `cnpc.control.feedforward` builds it).
+input vector (docs/thesis.md, chapter 5: its inputs Z(k); `cnpc.control.feedforward` builds it).
 Shapes: V ``(nh, ni)``, Vb ``(nh,)``, W ``(no, nh)``, Wb ``(no,)``; the
 thesis's network is 8-16-2.
 """

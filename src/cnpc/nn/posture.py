@@ -6,7 +6,7 @@ Two forms share the modified Elman cell (`cnpc.nn.elman`):
     inputs ``G(k) = [τ_R(k), τ_L(k), x(k), y(k), θ(k)]``, output the absolute
     pose ``q_m(k+1)``.
 
-``"body"`` (the default; DESIGN.md decision 10), 6-nh-nh-3
+``"body"`` (the default; docs/thesis.md, D16), 6-nh-nh-3
     inputs ``[τ_R(k), τ_L(k), τ_R(k−1), τ_L(k−1), v̂(k), ŵ(k)]`` where v̂, ŵ
     are the speeds implied by the last two poses (the mean speeds over the last
     sample: ``v̂ = (Δp · [cos θ̄, sin θ̄])/Ts`` with θ̄ the mean heading,
@@ -126,7 +126,7 @@ class _ThesisForm(Form):
 
 @dataclass(frozen=True)
 class _BodyForm(Form):
-    """DESIGN.md decision 10: speeds in, the robot-frame pose increment out."""
+    """docs/thesis.md, D16: speeds in, the robot-frame pose increment out."""
 
     def raw_inputs(self, q_prev: Any, q: Any, tau_prev: Any, tau: Any, ts: float, xp: Any = jnp) -> Any:
         return xp.concatenate([tau, tau_prev, mean_speeds(q_prev, q, ts, xp)])
@@ -256,6 +256,6 @@ def rollout_jacobian(
     The thesis's N-step gradient (5.71–5.86) keeps only the blocks i = j (each
     prediction's derivative with respect to the torque just before it) and
     drops the paths through the context units and the fed-back poses
-    (DESIGN.md decision 5); compare with `thesis_jacobian` along the rollout.
+    (docs/thesis.md, D21); compare with `thesis_jacobian` along the rollout.
     """
     return jax.jacfwd(lambda t: rollout(form, ts, model, state, q_prev, q, tau_prev, t)[0])(taus)
