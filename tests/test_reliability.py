@@ -190,20 +190,34 @@ def test_out_targets_are_checked_before_the_run(tmp_path):
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-@pytest.mark.parametrize("after", [0.05, 2.5])
-def test_an_interrupted_run_leaves_nothing(tmp_path, signum, after):
+@pytest.mark.parametrize("after", [0.02, 0.3, 1.0, 2.5])
+def test_an_interrupted_run_leaves_nothing(tmp_path_factory, signum, after):
+    """A signal at any moment after the interpreter is up: 128 + signum, no traceback, nothing left behind.
+
+    The clock starts when the child's ``sitecustomize`` runs, at the end of the interpreter's own start-up (a
+    SIGINT inside ``site`` is the interpreter's "Fatal Python error", before any of cnpc runs); the moments
+    fall in cnpc's imports, JAX's imports, the identifier's loading, the compilation and the loop.
+    """
+    hook, work = tmp_path_factory.mktemp("hook"), tmp_path_factory.mktemp("work")
+    ready = hook / "ready"
+    # runpy and what cnpc/__init__ imports, loaded here: a SIGINT while the interpreter loads them for ``-m`` is
+    # its own "Could not import runpy module", and no handler of a package can catch one in its own import
+    (hook / "sitecustomize.py").write_text(f"import importlib, runpy, typing\nopen({str(ready)!r}, 'w').close()\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(hook), os.environ.get("PYTHONPATH")]))}
     proc = subprocess.Popen(
         [sys.executable, "-m", "cnpc", "run", "--set", "simulation.samples=60000", "--out", "out"],
-        cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        cwd=work, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
+    deadline = time.monotonic() + 30
+    while not ready.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.001)
     time.sleep(after)
     proc.send_signal(signum)
     _, err = proc.communicate(timeout=60)
-    # 128 + signum from cnpc's handler; -signum if the signal beat the interpreter's own start-up (before any
-    # Python runs, the default action kills it, which a shell also shows as 128 + signum)
+    # 128 + signum from cnpc's handler; -signum if it beat the handler's installation (the default action kills)
     assert proc.returncode in (128 + signum, -signum), err
-    assert "Traceback" not in err
-    assert list(tmp_path.iterdir()) == []
+    assert "Traceback" not in err and "Fatal" not in err, err
+    assert list(work.iterdir()) == []
 
 
 def test_stale_temporary_folders_are_swept(tmp_path):

@@ -42,7 +42,9 @@ EXAMPLES = int(os.environ.get("CNPC_FUZZ_EXAMPLES", "30"))
 FUZZ = settings(
     max_examples=EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large]
 )
-REFUSAL_SECONDS = 2.0
+# A refusal is a validation, never a run or a training: it takes milliseconds.  The bound catches a pathological
+# one (quadratic work on a huge array, deep recursion), not a slow machine: 2 s failed once on a loaded CI machine.
+REFUSAL_SECONDS = 15.0
 OUTCOMES: dict[str, Counter] = {}
 
 # The fuzzed runs use the classical comparator: a predictive controller would train an identifier for
@@ -164,7 +166,8 @@ def _check_scenario(source: Any, keys: list[str] | None, overrides: list[str] = 
     try:
         scenario = cnpc.load_scenario(source, list(overrides))
     except CnpcError as exc:
-        assert time.perf_counter() - start < REFUSAL_SECONDS
+        took = time.perf_counter() - start
+        assert took < REFUSAL_SECONDS, f"refusal took {took:.1f} s: {exc}"
         _assert_refusal(exc, keys)
         return "refused"
     with tempfile.TemporaryDirectory() as tmp:

@@ -28,62 +28,50 @@ if TYPE_CHECKING:
 from cnpc.errors import CnpcError
 
 EXIT_USAGE = 2
-EXIT_INTERRUPTED = 128 + signal.SIGINT  # 130
-EXIT_TERMINATED = 128 + signal.SIGTERM  # 143
-
-
-class Terminated(BaseException):
-    """SIGTERM, raised in the main thread so that every temporary folder is cleaned up on the way out."""
 
 
 class Interrupts:
-    """SIGINT and SIGTERM as exceptions, remembered so that none is lost.
+    """SIGINT and SIGTERM: undo what is half-written, say so, and leave at once with 128 + the signal.
 
-    The handlers raise `KeyboardInterrupt` (SIGINT, even where the parent
-    process left SIGINT ignored, as a shell does for background jobs) and
-    `Terminated` (SIGTERM).  Python drops an exception raised while it runs a
-    finaliser, so the signal is also remembered, and `check` (called after
-    every sample or epoch and before anything is written) raises it again.
+    The handler removes every temporary file and folder the command is
+    writing (`cnpc.pending.abandon`), stops the worker processes of
+    ``compare`` and ``sweep``, prints ``interrupted`` or ``terminated`` and
+    leaves with ``os._exit``.  It raises nothing: an exception raised from a
+    handler unwinds through whatever was running, and one raised inside an
+    extension's initialisation (a signal during JAX's imports) aborted the
+    interpreter (status 134) instead of cleaning up; and the interpreter's
+    own finalisation, run while XLA's threads may still be busy with the work
+    cut short, crashed it (status 139, about one interrupt in five).
     """
 
     def __init__(self) -> None:
-        self.received: int | None = None
-        self._previous: dict[int, object] = {}
-        self._unraisable = sys.unraisablehook
+        self._previous: dict[int, Any] = {}
 
     def install(self) -> None:
-        """Take over SIGINT and SIGTERM for the rest of the command."""
+        """Take over SIGINT (even where the parent left it ignored, as a shell does for background jobs) and SIGTERM."""
         for signum in (signal.SIGINT, signal.SIGTERM):
             self._previous[signum] = signal.signal(signum, self._handle)
-        self._unraisable = sys.unraisablehook
-        sys.unraisablehook = self._drop_own
 
     def restore(self) -> None:
         """Give SIGINT and SIGTERM back to the handlers they had before `install`."""
         for signum, handler in self._previous.items():
             signal.signal(signum, handler)
-        sys.unraisablehook = self._unraisable
 
-    def _drop_own(self, unraisable: Any) -> None:
-        """Our signal's exception dropped in a finaliser or a gc callback is remembered: print no traceback.
+    @staticmethod
+    def _handle(signum: int, frame: FrameType | None) -> None:
+        import multiprocessing
+        import multiprocessing.util
 
-        JAX runs a gc callback often; a signal landing in it printed "Exception ignored in
-        _xla_gc_callback" with a traceback before `check` raised it again.
-        """
-        if isinstance(unraisable.exc_value, (KeyboardInterrupt, Terminated)) and self.received is not None:
-            return
-        self._unraisable(unraisable)
+        from cnpc.pending import abandon
 
-    def _handle(self, signum: int, frame: FrameType | None) -> None:
-        self.received = signum
-        self.check()
-
-    def check(self) -> None:
-        """Raise the exception of a signal received so far, if any."""
-        if self.received == signal.SIGINT:
-            raise KeyboardInterrupt
-        if self.received == signal.SIGTERM:
-            raise Terminated
+        abandon()
+        for child in multiprocessing.active_children():
+            child.terminate()
+        # the pool's semaphores: unlinked here (finalisers of priority ≥ 0, as the interpreter's exit runs them),
+        # or the resource tracker warns of "leaked semaphore objects" as the process leaves
+        multiprocessing.util._run_finalizers(0)
+        os.write(2, b"interrupted\n" if signum == signal.SIGINT else b"terminated\n")
+        os._exit(128 + signum)
 
 
 def _scenario_command(sub: argparse._SubParsersAction, name: str, help_text: str, suffix: str) -> None:
@@ -161,7 +149,7 @@ def _positive(text: str) -> int:
     return value
 
 
-def _experiment(jobs: list, kind: str, args: argparse.Namespace, console: Console, interrupts: Interrupts) -> list:
+def _experiment(jobs: list, kind: str, args: argparse.Namespace, console: Console) -> list:
     """Train what the jobs need, run them in a pool with a progress bar; the rows."""
     from cnpc.experiments import prepare, run_jobs
     from cnpc.folders import check_target
@@ -172,31 +160,26 @@ def _experiment(jobs: list, kind: str, args: argparse.Namespace, console: Consol
     with progress_bar(console) as progress:
         task = progress.add_task(f"{kind}: identifiers", total=len(jobs))
         prepare(jobs)
-        interrupts.check()
         progress.update(task, description=f"{kind}: {len(jobs)} runs")
 
-        def done(count: int) -> None:
-            progress.update(task, completed=count)
-            interrupts.check()
-
-        return run_jobs(jobs, args.jobs, done)
+        return run_jobs(jobs, args.jobs, lambda count: progress.update(task, completed=count))
 
 
-def _compare(args: argparse.Namespace, console: Console, interrupts: Interrupts) -> None:
+def _compare(args: argparse.Namespace, console: Console) -> None:
     from cnpc.experiments import COLUMNS, markdown, save, spec_jobs, table_rows, thesis_jobs
     from cnpc.tables import simple_table
 
     jobs = spec_jobs(args.spec) if args.spec else thesis_jobs()
     for job in jobs:
         job["set"] = [*job.get("set", []), *args.set]
-    rows = _experiment(jobs, "compare", args, console, interrupts)
+    rows = _experiment(jobs, "compare", args, console)
     cells = table_rows(rows)
     save(args.out, "compare", rows, markdown(COLUMNS, cells, "cnpc compare (MSE over k >= 1)"), None)
     console.print(simple_table(COLUMNS, cells, "compare"))
     console.print(f"results in {args.out}/compare.json and compare.md")
 
 
-def _sweep(args: argparse.Namespace, console: Console, interrupts: Interrupts) -> None:
+def _sweep(args: argparse.Namespace, console: Console) -> None:
     from cnpc.errors import ScenarioError
     from cnpc.experiments import markdown, save, sweep_cells, sweep_figure, sweep_jobs
     from cnpc.tables import simple_table
@@ -210,7 +193,7 @@ def _sweep(args: argparse.Namespace, console: Console, interrupts: Interrupts) -
     jobs = sweep_jobs(args.scenario, grid, args.set)
     if len(jobs) > 10_000:
         raise ScenarioError(f"--grid: {len(jobs)} runs, more than 10000")
-    rows = _experiment(jobs, "sweep", args, console, interrupts)
+    rows = _experiment(jobs, "sweep", args, console)
     keys = list(grid)
     header, cells = sweep_cells(rows, keys)
     save(args.out, "sweep", rows, markdown(header, cells, "cnpc sweep"), sweep_figure(rows, keys))
@@ -218,7 +201,7 @@ def _sweep(args: argparse.Namespace, console: Console, interrupts: Interrupts) -
     console.print(f"results in {args.out}/sweep.json, sweep.md and sweep.png")
 
 
-def _run(args: argparse.Namespace, console: Console, interrupts: Interrupts) -> None:
+def _run(args: argparse.Namespace, console: Console) -> None:
     from cnpc.pipeline import run
     from cnpc.tables import print_metrics, progress_bar
 
@@ -229,20 +212,18 @@ def _run(args: argparse.Namespace, console: Console, interrupts: Interrupts) -> 
 
         def report(done: int) -> None:
             progress.update(task, completed=done)
-            interrupts.check()
 
         def training() -> None:
             progress.update(task, description=f"{scenario.name}: training the identifier (first run only, cached)")
 
-        result = run(scenario, progress=report, on_training=training, training_progress=lambda *_: interrupts.check())
+        result = run(scenario, progress=report, on_training=training)
         progress.update(task, description=f"{scenario.name}: writing results")
-        interrupts.check()
         result.save(out)
     print_metrics(console, result.metrics, f"{scenario.name} ({scenario.controller.kind})")
     console.print(f"results in {out}/")
 
 
-def _identify(args: argparse.Namespace, console: Console, interrupts: Interrupts) -> None:
+def _identify(args: argparse.Namespace, console: Console) -> None:
     from cnpc.output import save_identification
     from cnpc.pipeline import identify
     from cnpc.tables import identify_table, progress_bar
@@ -257,37 +238,34 @@ def _identify(args: argparse.Namespace, console: Console, interrupts: Interrupts
 
         def report(stage: str, epoch: int, epochs: int, mse: float) -> None:
             progress.update(tasks[stage], completed=epoch, description=f"{stage}: MSE {mse:.2e}")
-            interrupts.check()
 
         ident, summary, data = identify(scenario, progress=report)
-        interrupts.check()
         save_identification(ident, summary, data, out, scenario.resolved())
     console.print(identify_table(summary.summary()))
     console.print(f"identifier in {out}/identifier.npz")
 
 
-def _plan(args: argparse.Namespace, console: Console, interrupts: Interrupts) -> None:
+def _plan(args: argparse.Namespace, console: Console) -> None:
     from cnpc.output import save_plan
     from cnpc.pipeline import plan_scenario
     from cnpc.tables import detours_table
 
     scenario, out = _scenario_and_target(args)
     planned = plan_scenario(scenario)
-    interrupts.check()
     save_plan(planned, scenario.obstacle_shapes(), out, scenario.resolved())
     rows = [d.to_dict() for d in planned.detours]
     console.print(detours_table(rows, f"plan ({planned.method}): {len(rows)} detour{'s' if len(rows) != 1 else ''}"))
     console.print(f"plan in {out}/plan.json, plot in {out}/plots/plan.png")
 
 
-def _show(args: argparse.Namespace, console: Console, interrupts: Interrupts) -> None:
+def _show(args: argparse.Namespace, console: Console) -> None:
     from cnpc.output import load_metrics
     from cnpc.tables import print_metrics
 
     print_metrics(console, load_metrics(args.directory), str(args.directory))
 
 
-def _export(args: argparse.Namespace, console: Console, interrupts: Interrupts) -> None:
+def _export(args: argparse.Namespace, console: Console) -> None:
     from cnpc.hardware.boebot import EEPROM_BYTES, max_samples
     from cnpc.pipeline import export_boebot
 
@@ -309,8 +287,8 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``cnpc`` console script; returns the exit status.
 
     A problem the user can fix is one line, ``error: ...``, and status 2; an
-    interrupt removes what the command had half-written and returns 130
-    (SIGINT) or 143 (SIGTERM).  Numerical warnings are never printed: every
+    interrupt removes what the command had half-written and leaves with 130
+    (SIGINT) or 143 (SIGTERM) (`Interrupts`).  Numerical warnings are never printed: every
     result that matters is checked for finiteness explicitly.
     """
     interrupts = Interrupts()
@@ -331,36 +309,18 @@ def main(argv: list[str] | None = None) -> int:
         }
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
-            commands[args.command](args, console, interrupts)
-        interrupts.check()
+            commands[args.command](args, console)
     except CnpcError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    except Terminated:
-        print("terminated", file=sys.stderr)
-        return EXIT_TERMINATED
     finally:
         interrupts.restore()
     return 0
 
 
 def entry() -> None:
-    """The ``cnpc`` console script and ``python -m cnpc``: `main`, then exit with its status.
-
-    After an interrupt the process leaves with ``os._exit`` once the streams are flushed: what the command
-    had half-written is already removed, and the interpreter's own finalisation, run while XLA's threads may
-    still be busy with work the interrupt cut short, crashed it (a segmentation fault, status 139, about one
-    interrupt in five during a run's first seconds).
-    """
-    status = main()
-    if status in (EXIT_INTERRUPTED, EXIT_TERMINATED):
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(status)
-    sys.exit(status)
+    """The ``cnpc`` console script and ``python -m cnpc``: `main`, then exit with its status."""
+    sys.exit(main())
 
 
 if __name__ == "__main__":

@@ -10,9 +10,9 @@ starts, and nothing is written.
 
 A folder is written into a temporary folder beside the target,
 ``.NAME.tmp-PID-XXXX``, and moved into place only when complete; on a failure
-or an interrupt (SIGINT, or SIGTERM as the CLI turns it into an exception) it
-is removed, and the next write sweeps away any temporary folder left by a
-process that no longer exists (a SIGKILL, a power cut).
+or an interrupt (SIGINT or SIGTERM, through `cnpc.pending`) it is removed,
+and the next write sweeps away any temporary folder left by a process that
+no longer exists (a SIGKILL, a power cut).
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from cnpc.errors import OutputError
+from cnpc.pending import pending
 
 MANIFEST = ".cnpc.json"
 FOLDER_KINDS = ("run", "identify", "plan", "compare", "sweep")  # the folders `write_atomically` may replace
@@ -94,14 +95,15 @@ def _foreign(folder: Path, manifest: dict[str, Any]) -> list[str]:
 def _write_manifest(folder: Path, kind: str, identity: dict[str, Any], files: dict[str, str]) -> None:
     manifest = {"tool": "cnpc", "kind": kind, **identity, "files": dict(sorted(files.items()))}
     fd, tmp = tempfile.mkstemp(prefix=f"{MANIFEST}.", dir=folder)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(json.dumps(manifest, indent=2) + "\n")
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, folder / MANIFEST)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with pending(Path(tmp).unlink):
+        try:
+            with os.fdopen(fd, "w") as fh:
+                fh.write(json.dumps(manifest, indent=2) + "\n")
+            os.chmod(tmp, 0o644)
+            os.replace(tmp, folder / MANIFEST)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
 
 
 def claim(paths: list[Path], kind: str = "export") -> None:
@@ -225,23 +227,33 @@ def write_atomically(
         tmp.chmod(0o755)  # mkdtemp makes it private; a results folder is an ordinary folder
     except OSError as exc:
         raise OutputError(f"{target}: cannot create the results folder ({exc.strerror or exc})") from None
-    try:
-        try:
-            fill(tmp)
-            _write_manifest(tmp, kind, identity or {}, {rel: _digest(p) for rel, p in _entries(tmp)})
-            if target.exists():
-                check_target(target)  # again: the user may have added a file while the run ran
-                old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-{os.getpid()}-", dir=target.parent))
-                target.rename(old / target.name)
-                tmp.rename(target)
-                shutil.rmtree(old, ignore_errors=True)
-            else:
-                tmp.rename(target)
-        except OSError as exc:
-            raise _oserror(target, exc) from None
-    except BaseException:
+    old: Path | None = None
+
+    def undo() -> None:
         shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        if old is not None:
+            if not os.path.lexists(target) and (old / target.name).exists():
+                (old / target.name).rename(target)  # stopped between the two renames: the old folder back
+            shutil.rmtree(old, ignore_errors=True)
+
+    with pending(undo):
+        try:
+            try:
+                fill(tmp)
+                _write_manifest(tmp, kind, identity or {}, {rel: _digest(p) for rel, p in _entries(tmp)})
+                if target.exists():
+                    check_target(target)  # again: the user may have added a file while the run ran
+                    old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-{os.getpid()}-", dir=target.parent))
+                    target.rename(old / target.name)
+                    tmp.rename(target)
+                    shutil.rmtree(old, ignore_errors=True)
+                else:
+                    tmp.rename(target)
+            except OSError as exc:
+                raise _oserror(target, exc) from None
+        except BaseException:
+            undo()
+            raise
     return target
 
 

@@ -32,6 +32,7 @@ import numpy as np
 from cnpc.errors import CnpcError, OutputError
 from cnpc.folders import check_path, claim, owns
 from cnpc.hardware.servo import ServoCurve, clamp_rpm, duration_argument, pulses_per_sample, wheel_rpm
+from cnpc.pending import pending
 
 EEPROM_BYTES = 2048
 CODE_BUDGET_BYTES = 256
@@ -274,24 +275,29 @@ def write_export(
             )
     figure = plot_servo_table(table, title=f"{name}: PULSOUT duration arguments").figure
     staged: list[tuple[Path, Path]] = []
-    try:
-        target.parent.mkdir(parents=True, exist_ok=True)
-        for final, writer in (
-            (csv_path, lambda p: p.write_text(table.to_csv())),
-            (png_path, lambda p: figure.savefig(p, dpi=110, format="png")),
-            (target, lambda p: p.write_text(program)),
-        ):
-            fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", dir=final.parent)
-            os.close(fd)
-            staged.append((Path(tmp), final))
-            writer(Path(tmp))
-        for tmp, final in staged:
-            os.chmod(tmp, 0o644)
-            os.replace(tmp, final)
-        claim([csv_path, png_path, target])
-    except OSError as exc:
-        raise ExportError(f"{target}: cannot be written ({exc.strerror or type(exc).__name__})") from None
-    finally:
+
+    def undo() -> None:
         for tmp, _ in staged:
             tmp.unlink(missing_ok=True)
+
+    with pending(undo):
+        try:
+            target.parent.mkdir(parents=True, exist_ok=True)
+            for final, writer in (
+                (csv_path, lambda p: p.write_text(table.to_csv())),
+                (png_path, lambda p: figure.savefig(p, dpi=110, format="png")),
+                (target, lambda p: p.write_text(program)),
+            ):
+                fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", dir=final.parent)
+                os.close(fd)
+                staged.append((Path(tmp), final))
+                writer(Path(tmp))
+            for tmp, final in staged:
+                os.chmod(tmp, 0o644)
+                os.replace(tmp, final)
+            claim([csv_path, png_path, target])
+        except OSError as exc:
+            raise ExportError(f"{target}: cannot be written ({exc.strerror or type(exc).__name__})") from None
+        finally:
+            undo()
     return Export(target, csv_path, png_path, table)

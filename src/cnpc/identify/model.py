@@ -25,6 +25,7 @@ from cnpc.identify.patterns import Patterns
 from cnpc.identify.settings import IdentifierSettings
 from cnpc.nn import posture
 from cnpc.nn.elman import ElmanParams, ElmanState, init_params, zero_state
+from cnpc.pending import pending
 from cnpc.robot import RobotParams
 from cnpc.settings import Settings, first_problem, shape_problem
 
@@ -36,12 +37,13 @@ def save_npz(path: str | Path, **arrays: np.ndarray) -> Path:
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = target.with_name(f".{target.name}.tmp-{os.getpid()}")
-    try:
-        with tmp.open("wb") as fh:
-            np.savez(fh, **arrays)
-        tmp.replace(target)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with pending(lambda: tmp.unlink(missing_ok=True)):
+        try:
+            with tmp.open("wb") as fh:
+                np.savez(fh, **arrays)
+            tmp.replace(target)
+        finally:
+            tmp.unlink(missing_ok=True)
     return target
 
 
