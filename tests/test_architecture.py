@@ -18,7 +18,7 @@ import pytest
 PACKAGE = Path(__file__).parents[1] / "src" / "cnpc"
 
 LAYERS = [
-    {"errors", "settings", "_jax"},
+    {"errors", "settings", "_jax", "pending"},
     {"geometry", "robot", "trajectory", "nn"},
     {"control", "identify", "cognition"},
     {"record", "simulate", "metrics"},

@@ -22,6 +22,7 @@ from cnpc.identify import (
     select_size,
     train,
 )
+from cnpc.identify.batch import _flatten, _unflatten, levenberg_marquardt
 from cnpc.identify.parallel import window_weights
 from cnpc.identify.series import series_epoch
 from cnpc.identify.validate import window_speeds
@@ -369,3 +370,57 @@ def test_a_window_is_as_fast_as_its_fastest_sample():
     np.testing.assert_allclose(w * np.mean(1 / (1 + np.array([0.0, 1.0, 9.0]))), [1.0, 0.5, 0.1])
     np.testing.assert_allclose(w.mean(), 1.0)
     np.testing.assert_array_equal(window_weights(np.array([0.1, 2.0]), None), [1.0, 1.0])
+
+
+# ---------------------------------------------------------------- Levenberg–Marquardt stages
+
+
+def _lm_problem(residual):
+    def cost(x):
+        r = residual(x)
+        return r @ r, None
+
+    def normal(x):
+        jac = jax.jacfwd(residual)(x)
+        return jac.T @ jac, jac.T @ residual(x)
+
+    return cost, normal
+
+
+def test_levenberg_marquardt_solves_a_linear_least_squares_problem():
+    rng = np.random.default_rng(0)
+    a, b = jnp.asarray(rng.normal(size=(30, 4))), jnp.asarray(rng.normal(size=30))
+    cost, normal = _lm_problem(lambda x: a @ x - b)
+    x = levenberg_marquardt(cost, normal, jnp.zeros(4), 50, 0.0)
+    np.testing.assert_allclose(np.asarray(x), np.linalg.lstsq(np.asarray(a), np.asarray(b), rcond=None)[0], atol=1e-8)
+
+
+def test_levenberg_marquardt_walks_the_rosenbrock_valley():
+    cost, normal = _lm_problem(lambda x: jnp.stack([10.0 * (x[1] - x[0] ** 2), 1.0 - x[0]]))
+    steps = []
+    x = levenberg_marquardt(cost, normal, jnp.array([-1.2, 1.0]), 200, 0.0, lambda i, _: steps.append(i))
+    np.testing.assert_allclose(np.asarray(x), [1.0, 1.0], atol=1e-6)
+    assert steps == list(range(1, len(steps) + 1))  # one call per accepted step, in order
+
+
+def test_the_weights_flatten_and_come_back():
+    params = init_params(jax.random.PRNGKey(1), 6, 8, 3)
+    flat = _flatten(params)
+    assert flat.shape == (8 * 6 + 8 * 8 + 8 + 3 * 8 + 3,)
+    back = _unflatten(flat, tuple(a.shape for a in params))
+    for a, b in zip(params, back, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_lm_training_fits_both_stages_and_is_deterministic():
+    lm = {"series_iterations": 30, "parallel_iterations": 4}
+    settings = IdentifierSettings(**{**FAST, "training": "lm", "lm": lm})
+    ident, report, data = train(PLANT, settings, seed=0)
+    untrained = evaluate(posture.BODY, 0.5, initial_model(settings, data["train"], 0.5, 0), data["test"], 5)
+    assert 1 <= report.series_curve.size <= 30 and 1 <= report.parallel_curve.size <= 4
+    assert report.series_curve[-1] < report.series_curve[0]
+    # measured: 4.3e-5 and 1.1e-3 (the per-pattern rule's 40 epochs of `trained`: 8.0e-4 and 2.3e-2)
+    assert report.test["mse_one_step"] < min(1e-4, 1e-3 * untrained["mse_one_step"])
+    assert report.test["mse_parallel"] < 3e-3
+    again, _, _ = train(PLANT, settings, seed=0)
+    np.testing.assert_array_equal(np.asarray(again.model.params.W), np.asarray(ident.model.params.W))

@@ -237,7 +237,7 @@ def _identify(args: argparse.Namespace, console: Console) -> None:
         }
 
         def report(stage: str, epoch: int, epochs: int, mse: float) -> None:
-            progress.update(tasks[stage], completed=epoch, description=f"{stage}: MSE {mse:.2e}")
+            progress.update(tasks[stage], completed=epoch, total=epochs, description=f"{stage}: MSE {mse:.2e}")
 
         ident, summary, data = identify(scenario, progress=report)
         save_identification(ident, summary, data, out, scenario.resolved())

@@ -16,6 +16,28 @@ MAX_SAMPLES = 100_000
 MAX_WINDOW = 100
 
 
+class LmSettings(Settings):
+    """The full-batch Levenberg–Marquardt stages (``[identifier.lm]``, `cnpc.identify.batch`).
+
+    Attributes
+    ----------
+    restart_iterations : int
+        Iterations on each of ``restarts`` weight draws before the best is kept (3).
+    series_iterations, parallel_iterations : int
+        Each stage's limit of accepted steps (30 and 15).
+    tolerance : float
+        A stage stops when a step lowers its cost by less than this fraction (1e-6).
+    jacobian_stride : int
+        The Jacobian is taken on every this-many-th pattern or window (5), the cost on all.
+    """
+
+    restart_iterations: int = Field(3, ge=1, le=1000)
+    series_iterations: int = Field(30, ge=0, le=1000)
+    parallel_iterations: int = Field(15, ge=0, le=1000)
+    tolerance: float = Field(1e-6, ge=0, lt=1)
+    jacobian_stride: int = Field(5, ge=1, le=1000)
+
+
 class IdentifierSettings(Settings):
     """How the posture identifier is built and trained (``[identifier]``).
 
@@ -34,6 +56,13 @@ class IdentifierSettings(Settings):
     learning_rate : float, optional
         Series-parallel rate; default 0.1 (the thesis's) for the thesis form,
         0.05 for the body form.  At most 10: beyond it every update diverges.
+    training : {"patterns", "lm"}
+        ``"patterns"``: Appendix D's rule, one back-propagation update per
+        pattern, epoch after epoch (`cnpc.identify.series`,
+        `cnpc.identify.parallel`; the rate, momentum, decay and epoch keys
+        are its).  ``"lm"``: the same two losses fitted full-batch by
+        Levenberg–Marquardt (`cnpc.identify.batch`, ``[identifier.lm]``).
+    lm : LmSettings
     momentum : float
         Momentum of the updates (§4.3.5); 0 is plain Appendix D.
     rate_decay : float
@@ -81,6 +110,8 @@ class IdentifierSettings(Settings):
     alpha: float | None = Field(None, gt=0, lt=1)
     beta: float | None = Field(None, gt=0, lt=1)
     learning_rate: float | None = Field(None, gt=0, le=10)
+    training: Literal["patterns", "lm"] = "patterns"
+    lm: LmSettings = Field(default_factory=LmSettings)
     momentum: float = Field(0.0, ge=0, lt=1)
     rate_decay: float = Field(0.03, gt=0, le=1)
     restarts: int = Field(4, ge=1, le=100)

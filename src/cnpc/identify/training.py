@@ -1,9 +1,10 @@
 """Off-line training: excite the plant, run both stages, validate on a fresh excitation.
 
-Learning is back-propagation with one weight update per pattern, as in
-Appendix D, in two stages: series-parallel (`cnpc.identify.series`), then
-parallel (`cnpc.identify.parallel`).  Each stage runs until its MSE (4.10)
-falls below a bound or an epoch limit; the learning curves are recorded.
+Learning is in two stages, series-parallel then parallel: by back-propagation
+with one weight update per pattern, as in Appendix D (`cnpc.identify.series`,
+`cnpc.identify.parallel`; each stage runs until its MSE (4.10) falls below a
+bound or an epoch limit), or full-batch by Levenberg–Marquardt
+(`cnpc.identify.batch`).  The learning curves are recorded.
 """
 
 from __future__ import annotations
@@ -14,7 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from cnpc._jax import jax, jnp
+from cnpc._jax import jax
+from cnpc.identify.batch import train_parallel_lm, train_series_lm
 from cnpc.identify.model import Identifier, IdentifierError
 from cnpc.identify.parallel import train_parallel
 from cnpc.identify.patterns import Patterns
@@ -125,14 +127,17 @@ def _train_once(plant: Plant, settings: IdentifierSettings, seed: int, progress:
     form, ts = settings.posture_form, plant.sample_time
     train_data = Patterns.from_excitation(excite(plant, settings.train_samples, settings.excitation, seed))
     test_data = Patterns.from_excitation(excite(plant, settings.test_samples, settings.excitation, seed + 1))
-    model, draw, series_curve = train_series(settings, train_data, ts, seed, progress)
+    series, parallel = (
+        (train_series_lm, train_parallel_lm) if settings.training == "lm" else (train_series, train_parallel)
+    )
+    model, draw, series_curve = series(settings, train_data, ts, seed, progress)
     if series_curve.size and not series_curve[-1] < DIVERGED_MSE:
         raise IdentifierError(
             f"identifier training diverged (series-parallel MSE {series_curve[-1]}) at learning rate "
             f"{settings.rate:g}: lower it"
         )
-    model, parallel_curve = train_parallel(settings, model, train_data, ts, progress)
-    if not all(bool(jnp.all(jnp.isfinite(a))) for a in jax.tree.leaves(model)):
+    model, parallel_curve = parallel(settings, model, train_data, ts, progress)
+    if not all(np.isfinite(np.asarray(a)).all() for a in jax.tree.leaves(model)):
         raise IdentifierError(
             f"identifier training diverged (non-finite weights) at learning rate {settings.rate:g}: lower it"
         )

@@ -23,6 +23,7 @@ rollout never mutates the network (as no controller step mutates its controller:
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import numpy as np
@@ -54,8 +55,12 @@ def bipolar_sigmoid(net: jnp.ndarray) -> jnp.ndarray:
     return jnp.tanh(0.5 * net)
 
 
+@partial(jax.jit, static_argnums=(1, 2, 3, 4))
 def init_params(key: jax.Array, n_in: int, n_hidden: int, n_out: int, scale: float = 0.5) -> ElmanParams:
-    """Random weights, uniform in ±scale/√fan-in (Appendix D: "initialise with random values")."""
+    """Random weights, uniform in ±scale/√fan-in (Appendix D: "initialise with random values").
+
+    Compiled whole (the same numbers as drawn one array at a time, one compilation instead of eleven).
+    """
     k1, k2, k3, k4, k5 = jax.random.split(key, 5)
 
     def uniform(k: jax.Array, shape: tuple[int, ...], fan_in: int) -> jnp.ndarray:
