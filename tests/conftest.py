@@ -1,6 +1,7 @@
 """Test configuration: property tests are derandomised, so every run of the suite is the same run."""
 
 import os
+import sys
 import tempfile
 
 import pytest
@@ -11,6 +12,26 @@ os.environ["CNPC_JAX_CACHE"] = "0"
 
 settings.register_profile("cnpc", derandomize=True, deadline=None, print_blob=True)
 settings.load_profile("cnpc")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _release_compiled_programs():
+    """Drop every compiled program when a test module ends (JAX's caches and cnpc's own).
+
+    One process runs the whole suite; the programs each module compiled (a controller step per
+    configuration, the plant per robot) otherwise stay in memory to the end: the resident size grew to
+    1.2 GB by the suite's 40 % here, and a CI run aborted inside XLA's compiler three quarters through.
+    """
+    yield
+    if "cnpc._jax" not in sys.modules:
+        return
+    from cnpc._jax import jax
+    from cnpc.control.predictive import compiled_step
+    from cnpc.robot import make_step
+
+    compiled_step.cache_clear()
+    make_step.cache_clear()
+    jax.clear_caches()
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -123,7 +123,7 @@ def test_export_refusals_exit_2_and_write_nothing(tmp_path):
 FAST_IDENTIFY = [
     "--set", "identifier.train_samples=150", "--set", "identifier.test_samples=60",
     "--set", "identifier.series_epochs=20", "--set", "identifier.parallel_epochs=5",
-    "--set", "identifier.restarts=1",
+    "--set", "identifier.restarts=1", "--set", "identifier.training=patterns",
 ]  # fmt: skip
 
 

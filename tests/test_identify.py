@@ -32,7 +32,8 @@ from cnpc.nn.excitation import ExcitationSettings, excite
 from cnpc.robot import Disturbance, Plant, RobotParams
 
 PLANT = Plant(RobotParams(), Disturbance(), 0.5)
-FAST = {
+FAST = {  # Appendix D's per-pattern rule, whose epochs these tests count (the LM stages' tests set "lm")
+    "training": "patterns",
     "train_samples": 200,
     "test_samples": 100,
     "series_epochs": 40,
@@ -349,11 +350,15 @@ def test_initial_model_normalises_with_the_training_data():
 def test_size_selection_follows_appendix_g():
     # 20 training patterns: the network learns them and fails on a fresh test set (over-learning),
     # so a node is removed; 400 patterns generalise at once, so the size is kept.
-    small = IdentifierSettings(train_samples=20, test_samples=200, series_epochs=150, parallel="none", restarts=1)
+    small = IdentifierSettings(
+        train_samples=20, test_samples=200, series_epochs=150, parallel="none", restarts=1, training="patterns"
+    )
     over = select_size(PLANT, small, 0, largest=7)
     assert [t["hidden"] for t in over.tried] == [7, 6] and over.picked == 6  # stops at J = 6 inputs
     assert all(t["ratio"] > 2.0 for t in over.tried)  # detected by the default tolerance
-    ample = IdentifierSettings(train_samples=400, test_samples=200, series_epochs=60, parallel="none", restarts=1)
+    ample = IdentifierSettings(
+        train_samples=400, test_samples=200, series_epochs=60, parallel="none", restarts=1, training="patterns"
+    )
     kept = select_size(PLANT, ample, 0, largest=7)
     assert kept.picked == 7 and len(kept.tried) == 1 and kept.tried[0]["ratio"] <= 2.0
 

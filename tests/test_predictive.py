@@ -18,7 +18,14 @@ from cnpc.simulate import simulate
 ROBOT = RobotParams()
 KINDS = ["neural", "pid", "inverse-dynamics"]
 SMALL = IdentifierSettings(
-    train_samples=300, test_samples=100, series_epochs=40, parallel_epochs=10, restarts=1, restart_epochs=5, gate=None
+    train_samples=300,
+    test_samples=100,
+    series_epochs=40,
+    parallel_epochs=10,
+    restarts=1,
+    restart_epochs=5,
+    gate=None,
+    training="patterns",
 )
 
 

@@ -91,7 +91,8 @@ def test_identify_reproducers(tmp_path, args, message):
 def test_identify_divergence_is_detected_and_nothing_is_written(tmp_path):
     fast = ["--set", "identifier.train_samples=60", "--set", "identifier.test_samples=30",
             "--set", "identifier.series_epochs=3", "--set", "identifier.parallel_epochs=2",
-            "--set", "identifier.restarts=1", "--set", "identifier.learning_rate=10"]  # fmt: skip
+            "--set", "identifier.restarts=1", "--set", "identifier.learning_rate=10",
+            "--set", "identifier.training=patterns"]  # fmt: skip
     refused(cnpc_cli("identify", *fast, "--out", "x", cwd=tmp_path), "training diverged")
     assert list(tmp_path.iterdir()) == []
 

@@ -230,7 +230,9 @@ def test_overrides_run_or_are_refused(pairs):
 
 @pytest.fixture(scope="module")
 def identifier_file(tmp_path_factory):
-    fast = IdentifierSettings(train_samples=40, test_samples=20, series_epochs=2, parallel_epochs=1, restarts=1)
+    fast = IdentifierSettings(
+        train_samples=40, test_samples=20, series_epochs=2, parallel_epochs=1, restarts=1, training="patterns"
+    )
     ident, _, _ = train(Plant(RobotParams(), Disturbance(), 0.5), fast, 0)
     return ident.save(tmp_path_factory.mktemp("ident") / "identifier.npz")
 
