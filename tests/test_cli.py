@@ -16,7 +16,9 @@ def cnpc(*args: str, cwd: Path) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "cnpc", *args], cwd=cwd, capture_output=True, text=True, timeout=300)
 
 
-def test_run_default_scenario_writes_results(tmp_path):
+def test_run_default_scenario_writes_results(tmp_path, default_identifier):
+    # the identifier is trained by the fixture, in this process, into the session's cache: trained by the
+    # subprocess, it took 320 s here under load, past the subprocess's timeout
     done = cnpc("run", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     out = tmp_path / "results" / "lemniscate"

@@ -20,6 +20,10 @@ class TrajectoryError(CnpcError, ValueError):
     """A reference trajectory cannot be built from the given parameters."""
 
 
+class GeometryError(CnpcError, ValueError):
+    """A shape cannot be built (an obstacle's vertices coincide or are not convex)."""
+
+
 class PlantError(CnpcError, ValueError):
     """The plant was given an input it cannot integrate (e.g. a NaN torque)."""
 

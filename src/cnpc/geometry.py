@@ -14,6 +14,7 @@ from typing import Annotated, Any
 import numpy as np
 from pydantic import Field, model_validator
 
+from cnpc.errors import GeometryError
 from cnpc.settings import Point, Settings
 
 MAX_VERTICES = 64
@@ -205,7 +206,7 @@ class Obstacle:
         v = np.array(self.vertices, dtype=float)
         problem = convex_problem(v)
         if problem is not None:
-            raise ValueError(problem)
+            raise GeometryError(f"obstacle: {problem}")
         if _signed_area(v) < 0:
             v = v[::-1].copy()
         v.setflags(write=False)
@@ -217,11 +218,15 @@ class Obstacle:
         return cls(box(np.asarray(center, dtype=float), np.asarray(size, dtype=float)))
 
 
+MIN_SIZE = 1e-3
+"""m: the smallest side of a box obstacle (a millimetre; a box 1e-300 m wide has coinciding vertices)."""
+
+
 class ObstacleSettings(Settings):
     """One ``[[obstacles]]`` row: a box (``center`` and ``size``) or a convex polygon (``vertices``)."""
 
     center: Point | None = Field(None, description="[x, y] of a box's centre, m")
-    size: tuple[Annotated[float, Field(gt=0, le=1000)], ...] | None = Field(
+    size: tuple[Annotated[float, Field(ge=MIN_SIZE, le=1000)], ...] | None = Field(
         None, min_length=2, max_length=2, description="[length along x, width along y] of a box, m"
     )
     vertices: tuple[Point, ...] | None = Field(

@@ -27,6 +27,10 @@ from cnpc.settings import MAX_COORDINATE, Point, Settings
 MAX_SAMPLES = 100_000
 """The most samples a reference (and so a run) may have: 100 000 (about 13 s and 250 MB of record)."""
 MAX_REFERENCE_SPEED = 10.0
+MIN_WAYPOINT_SPEED = 1e-4
+"""m/s: below it a sample's step underflows (5e-324 m/s × 0.5 s is 0) or any path outlasts `MAX_SAMPLES`."""
+MIN_LENGTH = 1e-3
+"""m: the smallest radius or side of a reference (a millimetre)."""
 """m/s: a reference faster than this (60 times the Boe-Bot's top speed) is refused."""
 
 
@@ -221,8 +225,10 @@ def waypoints(
         raise TrajectoryError(f"waypoints need at least 2 points, got {pts.shape[0]}")
     if not np.all(np.isfinite(pts)):
         raise TrajectoryError("waypoints must be finite numbers")
-    if not 0 < speed <= MAX_REFERENCE_SPEED:
-        raise TrajectoryError(f"waypoint speed must be in (0, {MAX_REFERENCE_SPEED:g}] m/s, got {speed}")
+    if not MIN_WAYPOINT_SPEED <= speed <= MAX_REFERENCE_SPEED:
+        raise TrajectoryError(
+            f"waypoint speed must be in [{MIN_WAYPOINT_SPEED:g}, {MAX_REFERENCE_SPEED:g}] m/s, got {speed}"
+        )
     seg = np.diff(pts, axis=0)
     seg_len = np.hypot(seg[:, 0], seg[:, 1])
     if np.any(seg_len <= 1e-12):
@@ -282,7 +288,7 @@ def square(
 
 # ---------------------------------------------------------------- settings ([trajectory] of a scenario)
 
-Length = Annotated[float, Field(gt=0, le=MAX_COORDINATE)]
+Length = Annotated[float, Field(ge=MIN_LENGTH, le=MAX_COORDINATE)]
 PositivePair = Annotated[tuple[Length, ...], Field(min_length=2, max_length=2)]
 MAX_WAYPOINTS = 10_000
 
@@ -337,7 +343,7 @@ class WaypointsSettings(Settings):
 
     kind: Literal["waypoints"] = "waypoints"
     points: tuple[Point, ...] = Field(min_length=2, max_length=MAX_WAYPOINTS, description="[[x, y], ...], m")
-    speed: float = Field(0.125, gt=0, le=MAX_REFERENCE_SPEED, description="path speed, m/s")
+    speed: float = Field(0.125, ge=MIN_WAYPOINT_SPEED, le=MAX_REFERENCE_SPEED, description="path speed, m/s")
 
     def build(self, samples: int | None, sample_time: float) -> Reference:
         """The reference of ``samples`` samples (default: just enough to reach the last point)."""
