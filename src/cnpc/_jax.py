@@ -34,5 +34,9 @@ jax.config.update("jax_enable_x64", True)
 if os.environ.get("CNPC_JAX_CACHE", "1") != "0":
     jax.config.update("jax_compilation_cache_dir", str(default_cache_dir() / "xla"))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+    # A bounded cache (the least recently used programs go past 2 GiB), and with a bound JAX takes a file lock
+    # round every read and write: without one, the workers of `cnpc compare` write and read the same entry at
+    # once, and a half-written entry is read back.
+    jax.config.update("jax_compilation_cache_max_size", 2 * 2**30)
 
 __all__ = ["jax", "jnp"]
