@@ -1,5 +1,8 @@
 """Test configuration: property tests are derandomised, so every run of the suite is the same run."""
 
+import contextlib
+import ctypes
+import gc
 import os
 import sys
 import tempfile
@@ -20,7 +23,8 @@ def _release_compiled_programs():
 
     One process runs the whole suite; the programs each module compiled (a controller step per
     configuration, the plant per robot) otherwise stay in memory to the end: the resident size grew to
-    1.2 GB by the suite's 40 % here, and a CI run aborted inside XLA's compiler three quarters through.
+    1.2 GB by the suite's 40 % here (3 GB by 60 % with the caches dropped but the heap kept), and a CI
+    run aborted inside XLA's compiler three quarters through.
     """
     yield
     if "cnpc._jax" not in sys.modules:
@@ -32,6 +36,9 @@ def _release_compiled_programs():
     compiled_step.cache_clear()
     make_step.cache_clear()
     jax.clear_caches()
+    gc.collect()
+    with contextlib.suppress(OSError, AttributeError):  # glibc keeps freed memory unless asked to hand it back
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
 
 
 @pytest.fixture(scope="session", autouse=True)
