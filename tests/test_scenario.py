@@ -97,17 +97,17 @@ BAD = [
     ({"simulation": {"integrator": "leapfrog"}}, "simulation.integrator"),
     ({"simulation": {"disturbance": {"amplitude": -0.1}}}, "simulation.disturbance.amplitude: must be >= 0"),
     ({"trajectory": {"kind": "spiral"}}, "trajectory.kind: unknown kind 'spiral'"),
-    ({"trajectory": {"kind": "circle", "radius": -2.0}}, "trajectory.radius: must be > 0"),
+    ({"trajectory": {"kind": "circle", "radius": -2.0}}, "trajectory.radius: must be >= 0.001"),
     ({"trajectory": {"kind": "circle", "angular_rate": 0.0}}, "angular_rate must not be zero"),
     ({"trajectory": {"kind": "waypoints", "points": [[0, 0]]}}, "trajectory.points: needs at least 2 items"),
     ({"trajectory": {"kind": "waypoints"}}, "trajectory.points: required key is missing"),
     ({"trajectory": {"kind": "waypoints", "points": [[0, 0], [0, 0]]}}, "coincide"),
-    ({"trajectory": {"kind": "lemniscate", "amplitude": [0.75, 0.0]}}, "trajectory.amplitude.1: must be > 0"),
+    ({"trajectory": {"kind": "lemniscate", "amplitude": [0.75, 0.0]}}, "trajectory.amplitude.1: must be >= 0.001"),
     ({"controller": {"kind": "magic"}}, "controller.kind: unknown kind 'magic'"),
     ({"controller": {"kind": "kanayama", "kx": -1.0}}, "controller.kx: must be > 0"),
     ({"controller": {"Q": 0.1}}, "controller.Q: unknown key"),
     ({"obstacles": [{"center": [0.0, 0.0]}]}, "obstacles.0: a box needs both center and size"),
-    ({"obstacles": [{"center": [0.0, 0.0], "size": [0.1, -0.1]}]}, "obstacles.0.size.1: must be > 0"),
+    ({"obstacles": [{"center": [0.0, 0.0], "size": [0.1, -0.1]}]}, "obstacles.0.size.1: must be >= 0.001"),
 ]
 
 
