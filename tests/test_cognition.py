@@ -20,7 +20,7 @@ THESIS = {  # case: (obstacle centre, trajectory kind); every obstacle 0.18 x 0.
     "circle": ((0.0, 1.0), "circle"),
     "square": ((0.5, 0.0), "square"),
 }
-SHORTEST = {"circle": 0.5738, "square": 0.6092}  # DESIGN.md decision 9, between the thesis's start and end points
+SHORTEST = {"circle": 0.5738, "square": 0.6092}  # docs/thesis.md, chapter 6: between the thesis's start and end points
 
 
 def _inside_exactly(poly: np.ndarray, p: np.ndarray) -> np.ndarray:

@@ -26,10 +26,10 @@ def test_record_has_one_row_per_sample(results):
     assert r.info["cost"].shape == (100,)
 
 
-# Issue 8's targets for the default (the neural methodology, N = 5, on the default identifier, seed 0):
+# The targets for the default (the neural methodology, N = 5, on the default identifier, seed 0):
 # (position MSE x + y, θ MSE, RMS of v − v_r after 10 s).  The lemniscate's are Table 5.1's best;
 # the circle's and square's twice exact-model NMPC's position, and the thesis's (circle) or this
-# plant's bound (square, DESIGN.md) for θ.
+# plant's bound (square) for θ.
 TARGETS = {
     "lemniscate": ((1.5e-4, 6.1e-4), 1.25e-3, 0.05),
     "circle": (6.6e-4, 1.30e-3, 0.05),

@@ -2,7 +2,7 @@
 
 The identifier, the predictive optimiser and the plant integrate small
 differences of poses over many samples; single precision loses them, so cnpc
-runs JAX in double precision (DESIGN.md, *Dependencies*).  Modules import
+runs JAX in double precision (docs/architecture.md, layer 0).  Modules import
 ``jax`` and ``jnp`` from here instead of from JAX directly.
 """
 

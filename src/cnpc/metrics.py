@@ -3,7 +3,7 @@
 Errors are world-frame, per component: ``e(k) = q_r(k) − q(k)``, the θ error
 wrapped to (−π, π].  ``mse`` averages e² over k = 1 … K−1: the error at k = 0
 is the initial offset, which no controller can change, and the thesis's tables
-leave it out (DESIGN.md, *Conventions*).  ``mse_all`` includes k = 0;
+leave it out (docs/thesis.md, D5).  ``mse_all`` includes k = 0;
 ``mse_steady`` keeps t ≥ 10 s, so start-up and tracking can be told apart.
 Maxima of the errors are over k ≥ 1 as well.
 """

@@ -267,7 +267,7 @@ def square(
     side: float = 1.0,
     samples_per_side: int = 16,
 ) -> Reference:
-    """The square of case study 3 (§5.3.3; DESIGN.md decision 1).
+    """The square of case study 3 (§5.3.3; docs/thesis.md, D4).
 
     Corners ``o → o + (a, 0) → o + (a, a) → o + (0, a) → o``,
     counter-clockwise, ``samples_per_side`` samples a side, so the path speed
@@ -326,7 +326,7 @@ class CircleSettings(Settings):
 
 
 class SquareSettings(Settings):
-    """The square of §5.3.3 (DESIGN.md decision 1), counter-clockwise from ``origin``."""
+    """The square of §5.3.3 (docs/thesis.md, D4), counter-clockwise from ``origin``."""
 
     kind: Literal["square"] = "square"
     origin: Point = (0.0, 0.0)

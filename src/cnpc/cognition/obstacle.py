@@ -17,7 +17,7 @@ f(−0.5) ≈ 0.  p (m) sets how sharp the edges are; a point is inside when
 C_o > ½.
 
 Growth (Fig. 6.4): before planning, an obstacle is grown by the robot's half
-length Δψ along x and half width Δσ along y (DESIGN.md decision 9; the thesis
+length Δψ along x and half width Δσ along y (docs/thesis.md, chapter 6, the Fig. 6.4 row; the thesis
 allows L/2 ≤ Δψ < L, W/2 ≤ Δσ < W): the grown polygon is the convex hull of
 the vertices moved by (±Δψ, ±Δσ), which for a box is the box widened by 2Δψ
 and 2Δσ.  Collisions are always judged against the real obstacle and the

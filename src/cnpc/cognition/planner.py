@@ -325,7 +325,7 @@ def plan(
     settings: PlannerSettings,
     rng: np.random.Generator,
 ) -> PlanResult:
-    """Re-plan ``reference`` round ``obstacles`` (DESIGN.md, *Contracts*); see the module docstring.
+    """Re-plan ``reference`` round ``obstacles`` (docs/architecture.md, *Obstacles are shapes*); see the module.
 
     Raises
     ------

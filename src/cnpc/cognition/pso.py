@@ -2,7 +2,7 @@
 
 The search space: n_v = φ − 2 via-points between the start and end points, in
 the frame of the start→end chord (u along it, w across), each free to move
-along the chord as well as across it (dimension 2 n_v; DESIGN.md decision 7:
+along the chord as well as across it (dimension 2 n_v; docs/thesis.md, S2:
 the thesis's x-parametrisation fails on a vertical side and, with u fixed on
 a grid, cannot clear a box that spans most of the chord efficiently).  A
 particle's path is start → via-points sorted by u → end.

@@ -56,7 +56,7 @@ class PredictiveSettings(Settings):
     optimiser : {"lm", "thesis"}
         Projected Levenberg–Marquardt (default) or the thesis's fixed-step rule.
     cost : {"scaled", "thesis"}
-        J in scaled units (default; DESIGN.md decision 11) or (5.37) as written.
+        J in scaled units (default; docs/thesis.md, *Scaled cost*) or (5.37) as written.
     gradient : {"exact", "thesis"}
         Autodiff through the whole rollout, or the thesis's one-step blocks (5.71–5.86).
     iterations : int
@@ -74,7 +74,7 @@ class PredictiveSettings(Settings):
     envelope_weight : float
         Weight of the penalty on predicted mean speeds beyond the identifier's
         data (its recorded ``envelope``), in the speed term's units (10;
-        DESIGN.md decision 13).  Inactive where the data cover the motion.
+        docs/thesis.md, *Envelope penalty*).  Inactive where the data cover the motion.
     position_scale, angle_scale : float
         ℓ (m) and α (rad) of the scaled cost (0.05, 0.1).
     max_wheel_speed : float, optional
@@ -168,7 +168,7 @@ class PidSettings(PredictiveSettings):
         left).  As written, a heading error moves the left wheel only, so it
         also changes the speed, and the position error far from the path
         cannot be removed without turning; after 10 s the robot was 28–44 cm
-        off the path at N = 1 (figures in issue 8's note).
+        off the path at N = 1 (docs/thesis.md, *PID mixing*).
     error_scale : tuple of float
         The errors are divided by these before the law (m, m, rad; 1, 1, 1).
     """
@@ -199,7 +199,7 @@ class InverseDynamicsSettings(PredictiveSettings):
     gain_range : tuple of float
         The corrected gains k* + Δk stay within [gain_range[0] k*, gain_range[1] k*],
         the upper end lowered until the sampled linearised loop is stable
-        (`cnpc.control.methods.loop_radius` < 1; DESIGN.md decision 12).
+        (`cnpc.control.methods.loop_radius` < 1; docs/thesis.md, the Appendix F row).
     """
 
     kind: Literal["inverse-dynamics"] = "inverse-dynamics"

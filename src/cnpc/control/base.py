@@ -13,7 +13,7 @@ gains, predicted poses, cost).  All of a controller's memory is in ``state``,
 so a run can be repeated, saved or vectorised; the controller object itself is
 never mutated by `step`.
 
-DESIGN.md writes ``reset(scenario, reference)``: here the scenario's parts a
+Not ``reset(scenario, reference)`` (docs/thesis.md, D9): the scenario's parts a
 controller needs (its settings, the robot, Ts) are given to its constructor,
 so that controllers do not depend on the scenario schema.  This module names
 no concrete controller: the kinds are listed in `cnpc.control.registry`.

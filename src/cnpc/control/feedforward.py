@@ -4,7 +4,7 @@ Equations
 ---------
 An MLP ``ni``-``hidden``-2 (`cnpc.nn.mlp`, 8-16-2 in the thesis) maps
 
-    Z(k) = [q_r(k+1), q_r(k), τ_ref(k−1)]          (DESIGN.md decision 3)
+    Z(k) = [q_r(k+1), q_r(k), τ_ref(k−1)]          (docs/thesis.md, the "decision 3" row)
 
 normalised (poses by the reference's mean and spread, torques by
 max_torque) to ``τ_ref(k) = [τ_ref1, τ_ref2]`` (right, left), N m.  Its own
@@ -310,7 +310,7 @@ def online_update(predictor, pparams, s, ff: Feedforward, window: tuple, scale, 
     (normalised least mean squares): ‖J‖² bounds the curvature of the
     sample's term, so every η in (0, 2) is stable whatever the scales.  A
     plain gradient step is not: one N m moves a pose about 12 m in a sample
-    (DESIGN.md decision 11), so the curvature is about 6·10⁴ and any rate
+    (docs/thesis.md, *Scaled cost*), so the curvature is about 6·10⁴ and any rate
     above 3·10⁻⁵ diverges (measured: the weights overflow within 50 samples
     at 10⁻³ and within 130 at 10⁻⁵).
     """

@@ -220,7 +220,7 @@ def pole_placement(xi: float, wn: float, ts: float, v_r: float, sigma: float) ->
 
 
 def loop_radius(gains: tuple[float, float, float], v_r: float, w_r: float, ts: float) -> float:
-    """Spectral radius of the sampled, linearised closed loop (Appendix F; DESIGN.md decision 12).
+    """Spectral radius of the sampled, linearised closed loop (Appendix F; docs/thesis.md, the Appendix F row).
 
     State ``[e_x, e_y, e_θ, δv, δω]`` (δ: speed minus the reference's).  The
     inverse dynamics take the speeds from δ(k) to the law's (5.214) by k+1

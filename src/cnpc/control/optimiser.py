@@ -1,4 +1,4 @@
-"""The per-sample predictive problem's solvers (5.30–5.37, 5.53–5.76; DESIGN.md decision 11).
+"""The per-sample predictive problem's solvers (5.30–5.37, 5.53–5.76; docs/thesis.md, *Scaled cost*).
 
 Each sample, a predictive controller minimises ``J(p) = ½ ‖r(p)‖²`` over its
 decision vector p (the feedback torque sequence, or a methodology's gains)

@@ -12,12 +12,12 @@ Each sample k, from the measured pose q(k):
    methodology's policy (`cnpc.control.methods`), torques
    ``τ = sat(τ_ref + τ_fb)`` (5.51–5.52); the cost is minimised over the
    methodology's decision vector p by `cnpc.control.optimiser`.
-4. **Apply** the first torque pair (DESIGN.md decision 4) and adapt the
+4. **Apply** the first torque pair (receding horizon; docs/thesis.md, the 5.38–5.88 row) and adapt the
    feedforward network (5.25–5.28).
 
 The cost
 --------
-``cost = "scaled"`` (the default; DESIGN.md decision 11), a sum of squares::
+``cost = "scaled"`` (the default; docs/thesis.md, chapter 5, *Scaled cost*), a sum of squares::
 
     J = ½ Q Σ_{i=1..H} ‖[e_x/ℓ, e_y/ℓ, e_θ/α]_i‖²  +  ½ R Σ_{i=0..N−1} ‖τ_fb,i / τ_max‖²
       + ½ Q_v Σ_{i=0..H−1} ‖[(v̄_i − v̄_r,i)/ℓ_v, (ω̄_i − ω̄_r,i)/α_v]‖²
@@ -49,7 +49,7 @@ The gradient
 ------------
 ``gradient = "exact"``: forward-mode autodiff through the whole rollout
 (context units, fed-back poses and the policy's dependence on them).
-``gradient = "thesis"`` (5.71–5.86, DESIGN.md decision 5): each predicted
+``gradient = "thesis"`` (5.71–5.86, docs/thesis.md, D21): each predicted
 pose depends on p only through the torque just before it, through the
 one-step Jacobian ∂q_m(k+i)/∂τ(k+i−1), the paths through the recurrent
 state and the fed-back poses dropped.  It is built by stopping the gradient
