@@ -44,7 +44,7 @@ from cnpc.identify.parallel import window_weights
 from cnpc.identify.patterns import Patterns, pose_mse
 from cnpc.identify.series import Progress, series_pass
 from cnpc.identify.settings import IdentifierSettings
-from cnpc.identify.validate import window_predictions, window_speeds, window_starts
+from cnpc.identify.validate import window_speeds, window_starts
 from cnpc.nn import posture
 from cnpc.nn.elman import ElmanParams
 
@@ -72,16 +72,18 @@ def _series_residual(form: posture.Form, ts: float, model: posture.PostureModel,
     return out - (form.raw_target(q, q_next) - model.out_mean) / model.out_std
 
 
-def _window_residual(
-    form: posture.Form, ts: float, window: int, model: posture.PostureModel, states, data, weights, s
-) -> jnp.ndarray:
-    """One free-run window's scaled pose errors (3 window,) from the measured history at sample ``s``."""
+def _window_error(form: posture.Form, ts: float, window: int, model: posture.PostureModel, states, data, s):
+    """One free-run window's pose errors (window, 3) from the measured history at sample ``s``, m and rad."""
     q_prev, q, tau_prev, tau, q_next = data
     state = jax.tree.map(lambda a: a[s], states)
     taus = jax.lax.dynamic_slice_in_dim(tau, s, window)
     pred = posture.rollout(form, ts, model, state, q_prev[s], q[s], tau_prev[s], taus)[0]
-    err = (pred - jax.lax.dynamic_slice_in_dim(q_next, s, window)) / posture.pose_scale(model)
-    return (jnp.sqrt(weights[s] / window) * err).reshape(-1)
+    return pred - jax.lax.dynamic_slice_in_dim(q_next, s, window)
+
+
+def _window_residual(err: jnp.ndarray, model: posture.PostureModel, weight: jnp.ndarray) -> jnp.ndarray:
+    """A window's residual rows (3 window,): its errors over `posture.pose_scale`, times √(w_s / N)."""
+    return (jnp.sqrt(weight / err.shape[0]) * err / posture.pose_scale(model)).reshape(-1)
 
 
 def _rows(stage: str, form, ts, window, model, flat, shapes, data, weights) -> tuple:
@@ -97,7 +99,7 @@ def _rows(stage: str, form, ts, window, model, flat, shapes, data, weights) -> t
         if stage == "series":
             return _series_residual(form, ts, mw, jax.tree.map(lambda a: a[index], states),
                                     jax.tree.map(lambda a: a[index], data))  # fmt: skip
-        return _window_residual(form, ts, window, mw, states, data, weights, index)
+        return _window_residual(_window_error(form, ts, window, mw, states, data, index), mw, weights[index])
 
     return rows, preds, states
 
@@ -114,11 +116,9 @@ def _cost(stage, form, ts, window, model, flat, shapes, data, weights, starts) -
         r = jax.vmap(lambda i: rows(flat, i))(jnp.arange(data[0].shape[0]))
         return jnp.sum(r**2), pose_mse(preds, data[4])
     m = model._replace(params=_unflatten(flat, shapes))
-    windows = window_predictions(form, ts, window, m, data, states, starts)
-    targets = jax.vmap(lambda s: jax.lax.dynamic_slice_in_dim(data[4], s, window))(starts)
-    err = windows - targets
-    scaled = err / posture.pose_scale(m) * jnp.sqrt(weights[starts] / window)[:, None, None]
-    return jnp.sum(scaled**2), jnp.mean(jnp.sum(err**2, axis=-1))
+    err = jax.vmap(lambda s: _window_error(form, ts, window, m, states, data, s))(starts)
+    r = jax.vmap(lambda e, w: _window_residual(e, m, w))(err, weights[starts])
+    return jnp.sum(r**2), jnp.mean(jnp.sum(err**2, axis=-1))
 
 
 @partial(jax.jit, static_argnums=(0, 1, 2, 3, 6, 10))
