@@ -80,24 +80,32 @@ def test_gradient_matches_finite_differences_of_the_cost(identifier, kind):
         assert float(grad[i]) == pytest.approx(float(fd), rel=1e-4, abs=1e-6)
 
 
-def test_thesis_gradient_is_exact_for_one_step_and_not_for_five(identifier):
+@pytest.mark.parametrize("kind", KINDS)
+def test_thesis_gradient_is_the_one_step_blocks(identifier, kind):
     kw = {"coast": 0, "speed_weight": 0.0}
-    _, one_exact, st = _problem(identifier, "neural", k=0, horizon=1, **kw)
-    _, one_thesis, _ = _problem(identifier, "neural", k=0, horizon=1, gradient="thesis", **kw)
+    _, one_exact, st = _problem(identifier, kind, k=0, horizon=1, **kw)
+    _, one_thesis, _ = _problem(identifier, kind, k=0, horizon=1, gradient="thesis", **kw)
     p = st["state"].p + 0.01
     np.testing.assert_allclose(jax.jacfwd(one_thesis.residual)(p), jax.jacfwd(one_exact.residual)(p), atol=1e-10)
-    _, five_exact, st = _problem(identifier, "neural", k=0, horizon=5, **kw)
-    _, five_thesis, _ = _problem(identifier, "neural", k=0, horizon=5, gradient="thesis", **kw)
+    _, five_exact, st = _problem(identifier, kind, k=0, horizon=5, **kw)
+    _, five_thesis, _ = _problem(identifier, kind, k=0, horizon=5, gradient="thesis", **kw)
     p = st["state"].p + 0.01
     np.testing.assert_allclose(five_thesis.residual(p), five_exact.residual(p))  # same cost
     exact, thesis = jax.jacfwd(five_exact.residual)(p), jax.jacfwd(five_thesis.residual)(p)
-    assert not np.allclose(exact, thesis)  # the dropped paths (decision 5)
-    # the thesis's blocks: pose i depends only on the torque just before it
-    pose_rows = thesis[:15].reshape(5, 3, 5, 2)
-    for i in range(5):
-        for j in range(5):
-            if i != j:
-                assert np.all(pose_rows[i, :, j, :] == 0.0)
+    # Pose k+i+1 sees p only through τ(k+i): its 3 x n block is (∂q/∂τ)(∂τ/∂p), of rank 2 at most; the exact
+    # one also carries p through the poses before it (and, for the PID and the inverse dynamics, through the
+    # errors the law reads from them), rank 3.
+    for i in range(1, 5):
+        s_thesis = np.linalg.svd(np.asarray(thesis[3 * i : 3 * i + 3]), compute_uv=False)
+        s_exact = np.linalg.svd(np.asarray(exact[3 * i : 3 * i + 3]), compute_uv=False)
+        assert s_thesis[2] <= 1e-10 * s_thesis[0]
+        assert s_exact[2] > 1e-6 * s_exact[0]
+    if kind == "neural":  # its p is the torque sequence: pose i depends only on the torque just before it
+        pose_rows = np.asarray(thesis[:15]).reshape(5, 3, 5, 2)
+        for i in range(5):
+            for j in range(5):
+                if i != j:
+                    assert np.all(pose_rows[i, :, j, :] == 0.0)
 
 
 def test_levenberg_marquardt_is_monotone_and_projected():
@@ -201,15 +209,74 @@ def test_lyapunov_function_does_not_grow_along_5_219():
         assert values[-1] < values[0]
 
 
-def test_pole_placement_is_5_232_and_the_default_gains_are_stable():
-    kx, ky, kt = methods.pole_placement(0.7, 2.0, 0.5, 0.2, 100.0)
-    z1 = -np.exp(-2 * 0.7 * 2.0 * 0.5)
-    z23 = -np.exp((-0.7 + 1j * np.sqrt(1 - 0.49)) * 2.0 * 0.5)
-    assert kx == kt == pytest.approx((z1 + 2 * z23.real + 3) / (0.5 * 1.2))
-    assert ky == pytest.approx(20.0)  # (5.235)
+def test_pole_placement_is_5_232_at_the_thesis_values_and_unstable_on_both_loops():
+    # §5.4.1: ξ = 0.2, ω_n = 5 rad/s, σ = 10, Ts = 0.5 s.  By hand: z₁ = −e⁻¹ = −0.367879,
+    # z₂,₃ = −e^{−0.5} e^{±j 2.449490}, real part 0.606531 × 0.769907 = 0.466971; Σz + 3 = 3.566063.
     defaults = adaptive.InverseDynamicsSettings()
-    assert methods.loop_radius((defaults.kx, defaults.ky, defaults.ktheta), 0.2, 0.2, 0.5) < 1.0
-    assert methods.loop_radius((6.5, 25.0, 6.5), 0.2, 0.2, 0.5) > 1.0  # decision 12: k_x* ≈ 6.5 is unstable
+    assert (defaults.xi, defaults.wn, defaults.sigma) == (0.2, 5.0, 10.0)
+    assert methods.placement_sum(0.2, 5.0, 0.5) == pytest.approx(3.566063, abs=1e-6)
+    kx, ky, kt = methods.pole_placement(0.2, 5.0, 0.5, 0.1, 10.0)
+    assert kx == kt == pytest.approx(3.566063 / 0.55, abs=1e-5)  # (5.232) at v_r = 0.1 m/s: 6.48375
+    assert ky == pytest.approx(1.0)  # (5.235)
+    # Appendix F's loop, (F-2) by forward differences: its trace is what (5.229) matches, 3 − Ts(k_x + v_r k_θ)
+    # = −(z₁ + z₂ + z₃); at w_r = 0 its e_x mode is 1 − Ts k_x = −2.2419, so the placement is unstable on it.
+    assert methods.appendix_f_radius((kx, ky, kt), 0.1, 0.0, 0.5) == pytest.approx(3.241876 - 1.0, abs=1e-5)
+    a = np.eye(3) + 0.5 * np.array([[-kx, 0.2, 0], [-0.2, 0, 0.1], [0, -ky * 0.1, -kt * 0.1]])
+    assert np.trace(a) == pytest.approx(-(3.566063 - 3.0), abs=1e-5)
+    ts, vr, wr = 0.5, 0.1, 0.2  # its Z² and Z¹ coefficients are (5.228)'s
+    coefficients = np.poly(a)
+    assert coefficients[1] == pytest.approx(ts * kx + ts * vr * kt - 3)
+    z1 = ts**2 * kx * vr * kt + ts**2 * vr**2 * ky + ts**2 * wr**2 - 2 * ts * vr * kt - 2 * ts * kx + 3
+    assert coefficients[2] == pytest.approx(z1)
+    assert methods.loop_radius((kx, ky, kt), 0.1, 0.0, 0.5) > 1.0  # and on ours, with the speeds' sample
+    tuned = (defaults.kx, defaults.ky, defaults.ktheta)
+    for v_r, w_r in ((0.1, 0.0), (0.125, 0.0), (0.2, 0.3)):  # the three cases' speeds
+        assert methods.loop_radius(tuned, v_r, w_r, 0.5) < 1.0
+
+
+def test_the_placement_is_scheduled_at_every_sample():
+    robot = RobotParams()
+    method = methods.InverseDynamics(robot, 0.5, (1.0, 1.0, 1.0), (0, 0, 0), (9, 9, 9), (3.566063, 10.0))
+    for v in (0.05, 0.1, 0.268):  # (5.232) and (5.235) at each reference speed, not once at the median
+        kx, ky, kt = methods.pole_placement(0.2, 5.0, 0.5, v, 10.0)
+        np.testing.assert_allclose(method.base_gains(jnp.asarray(v)), [kx, ky, kt], rtol=1e-6)
+    fixed = methods.InverseDynamics(robot, 0.5, (1.5, 25.0, 8.0), (0, 0, 0), (9, 9, 9))
+    np.testing.assert_allclose(fixed.base_gains(jnp.asarray(0.3)), [1.5, 25.0, 8.0])
+
+
+@pytest.mark.parametrize("reference", ["lemniscate", "circle", "square"])
+def test_the_thesis_cost_is_5_37_with_the_cases_q(identifier, reference):
+    q = {"lemniscate": 0.01, "circle": 0.025, "square": 0.02}[reference]  # §5.4
+    assert adaptive.NeuralSettings(cost="thesis").weights("waypoints") == (0.01, 1.0)  # any other path
+    for kind in KINDS:
+        cfg, prob, st = _problem(identifier, kind, k=2, trajectory=reference, cost="thesis", horizon=3)
+        assert (cfg.q, cfg.r, cfg.coast) == (q, 1.0, 0)
+        assert cfg.speed_weight == cfg.anchor == cfg.smoothing == cfg.envelope_weight == 0.0
+        p = prob.lower + 0.37 * (prob.upper - prob.lower) if kind == "neural" else st["state"].p + 0.01
+        r, poses, taus = prob.rollout(p)
+        assert np.all(np.abs(np.asarray(taus)) < cfg.max_torque)  # unsaturated: the feedback is τ − τ_ref
+        d = np.asarray(prob.ref[1:4]) - np.asarray(poses)
+        d[:, 2] = np.angle(np.exp(1j * d[:, 2]))
+        fb = np.asarray(taus) - np.asarray(prob.tau_ff[:3])
+        j = 0.5 * q * np.sum(d**2) + 0.5 * 1.0 * np.sum(fb**2)  # (5.37) written out
+        assert 0.5 * float(r @ r) == pytest.approx(j, rel=1e-12)
+
+
+def test_the_thesis_rule_takes_one_step_a_sample_unless_told():
+    assert adaptive.NeuralSettings(optimiser="thesis").steps == 1  # (5.65-5.66)
+    assert adaptive.NeuralSettings().steps == 8
+    assert adaptive.NeuralSettings(optimiser="thesis", iterations=4).steps == 4
+
+
+def test_a_per_step_pid_tunes_nine_gains_for_each_horizon_step(identifier):
+    cfg, prob, st = _problem(identifier, "pid", k=2, horizon=4, tuning="per-step", coast=0, speed_weight=0.0)
+    assert cfg.method.size() == 36 and st["state"].p.shape == (36,)  # Kp', Ki', Kd' (k ... k+N-1), 5.147-5.149
+    J = np.asarray(jax.jacfwd(prob.residual)(st["state"].p + 0.01))
+    for i in range(4):  # pose k+i+1 depends on the sets of steps 0 ... i only
+        assert np.all(J[3 * i : 3 * i + 3, 9 * (i + 1) :] == 0.0)
+        assert np.any(J[3 * i : 3 * i + 3, 9 * i : 9 * i + 9] != 0.0)
+    nxt = cfg.method.shift(jnp.arange(36.0))
+    np.testing.assert_array_equal(nxt, np.r_[np.arange(9.0, 36.0), np.arange(27.0, 36.0)])
 
 
 def test_inverse_dynamics_logs_its_lyapunov_function_and_keeps_gains_in_the_box(identifier):

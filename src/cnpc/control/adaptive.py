@@ -59,22 +59,26 @@ class PredictiveSettings(Settings):
         J in scaled units (default; docs/thesis.md, *Scaled cost*) or (5.37) as written.
     gradient : {"exact", "thesis"}
         Autodiff through the whole rollout, or the thesis's one-step blocks (5.71–5.86).
-    iterations : int
-        Optimiser iterations a sample (8; 1 to 100).
+    iterations : int, optional
+        Optimiser iterations a sample (1 to 100).  Default 8 for ``"lm"`` and
+        1 for ``"thesis"``: (5.65–5.66) and their siblings take one gradient
+        step a sample.
     q, r : float, optional
         Weights of the pose and the feedback-torque terms.  Defaults: scaled
-        cost Q = 1, R = 1; thesis cost Q = 0.01 (the lemniscate's; the
-        thesis uses 0.025 on the circle, 0.02 on the square), R = 1.
+        cost Q = 1, R = 1; thesis cost the thesis's Q for the reference
+        (`THESIS_Q`: 0.01 on the lemniscate and on any other path, 0.025 on
+        the circle, 0.02 on the square; §5.4), R = 1.
     speed_weight : float
         Q_v, the weight of the mean-speed term of the scaled cost (0.1).
     rate : float
         η of the thesis's rule (0.1).
     online_rate : float
         On-line learning rate of the identifier (0.005; 0 freezes it).
-    envelope_weight : float
+    envelope_weight : float, optional
         Weight of the penalty on predicted mean speeds beyond the identifier's
-        data (its recorded ``envelope``), in the speed term's units (10;
-        docs/thesis.md, *Envelope penalty*).  Inactive where the data cover the motion.
+        data (its recorded ``envelope``), in the speed term's units (10 with
+        the scaled cost, 0 with the thesis's; docs/thesis.md, *Envelope
+        penalty*).  Inactive where the data cover the motion.
     position_scale, angle_scale : float
         ℓ (m) and α (rad) of the scaled cost (0.05, 0.1).
     max_wheel_speed : float, optional
@@ -99,13 +103,13 @@ class PredictiveSettings(Settings):
     optimiser: Literal["lm", "thesis"] = "lm"
     cost: Literal["scaled", "thesis"] = "scaled"
     gradient: Literal["exact", "thesis"] = "exact"
-    iterations: int = Field(8, ge=1, le=100)
+    iterations: int | None = Field(None, ge=1, le=100)
     q: float | None = Field(None, ge=0, le=1e6)
     r: float | None = Field(None, ge=0, le=1e6)
     speed_weight: float = Field(0.1, ge=0, le=1e6)
     rate: float = Field(0.1, gt=0, le=1e3)
     online_rate: float = Field(0.005, ge=0, le=1)
-    envelope_weight: float = Field(10.0, ge=0, le=1e6)
+    envelope_weight: float | None = Field(None, ge=0, le=1e6)
     position_scale: float = Field(0.05, gt=0, le=100)
     angle_scale: float = Field(0.1, gt=0, le=10)
     max_wheel_speed: float | None = Field(None, ge=1e-4, le=100)
@@ -132,11 +136,23 @@ class PredictiveSettings(Settings):
         return 1 if self.wheel_limit(robot) is None else 3
 
     @property
-    def weights(self) -> tuple[float, float]:
-        """(Q, R) in force."""
-        q = self.q if self.q is not None else (1.0 if self.scaled else THESIS_Q["lemniscate"])
+    def steps(self) -> int:
+        """The optimiser's iterations a sample in force (see ``iterations``)."""
+        if self.iterations is not None:
+            return self.iterations
+        return 8 if self.optimiser == "lm" else 1
+
+    def weights(self, reference: str = "lemniscate") -> tuple[float, float]:
+        """(Q, R) in force on a reference of kind ``reference`` (see ``q, r``)."""
+        q = self.q if self.q is not None else (1.0 if self.scaled else THESIS_Q.get(reference, THESIS_Q["lemniscate"]))
         r = self.r if self.r is not None else 1.0
         return q, r
+
+    def extra_weight(self, value: float | None, scaled_default: float) -> float:
+        """A weight of a term (5.37) does not have: as set, else ``scaled_default`` with the scaled cost, else 0."""
+        if value is not None:
+            return value
+        return scaled_default if self.scaled else 0.0
 
 
 class NeuralSettings(PredictiveSettings):
@@ -154,9 +170,9 @@ class PidSettings(PredictiveSettings):
         Kp, Ki, Kd at the start, the same for x, y and θ (1, 0.1, 0.2, §5.4).
     gain_limit : float
         Every gain stays within ±gain_limit (100).
-    anchor : float
+    anchor : float, optional
         Weight of ``‖p − p₀‖²`` in the cost, the gains' distance from their
-        initial values (1).  Without it the gains that minimise each
+        initial values (1 with the scaled cost, 0 with the thesis's).  Without it the gains that minimise each
         sample's cost wander to extremes where the law, applied to the next
         sample's errors, saturates both wheels.
     mixing : {"differential", "thesis"}
@@ -171,14 +187,20 @@ class PidSettings(PredictiveSettings):
         off the path at N = 1 (docs/thesis.md, *PID mixing*).
     error_scale : tuple of float
         The errors are divided by these before the law (m, m, rad; 1, 1, 1).
+    tuning : {"shared", "per-step"}
+        One set of nine gains tuned over the whole horizon (the working
+        default), or a set for each horizon step, 9N values, as (5.147–5.204)
+        write Kp′(k … k+N−1) (the thesis's); the first step's set is applied
+        and logged.
     """
 
     kind: Literal["pid"] = "pid"
-    anchor: float = Field(1.0, ge=0, le=1e6)
+    anchor: float | None = Field(None, ge=0, le=1e6)
     error_scale: tuple[float, ...] = Field((1.0, 1.0, 1.0), min_length=3, max_length=3)
     initial_gains: tuple[float, ...] = Field((1.0, 0.1, 0.2), min_length=3, max_length=3)
     gain_limit: float = Field(100.0, gt=0, le=1e6)
     mixing: Literal["thesis", "differential"] = "differential"
+    tuning: Literal["shared", "per-step"] = "shared"
 
 
 class InverseDynamicsSettings(PredictiveSettings):
@@ -188,14 +210,16 @@ class InverseDynamicsSettings(PredictiveSettings):
     ----------
     gains : {"fixed", "placement"}
         k* as given (``kx``, ``ky``, ``ktheta``; default), or by pole
-        placement (5.225–5.232) with the gain schedule (5.235) at the
-        reference's median speed, from ``xi``, ``wn`` and ``sigma``.
+        placement (5.225–5.232) with the gain schedule (5.235), from ``xi``,
+        ``wn`` and ``sigma``, placed again at every sample's reference speed;
+        the box of the corrections Δk is set at the reference's median speed.
     kx, ky, ktheta : float
         k* (1/s, 1/m², 1/m); the defaults are the Kanayama comparator's tuned gains.
     xi, wn, sigma : float
-        Damping, natural frequency (rad/s) and schedule gain of the placement.
-    smoothing : float
-        Weight of ``‖Δk − Δk(k−1)‖²`` in the cost (1).
+        Damping, natural frequency (rad/s) and schedule gain of the placement:
+        the thesis's ξ = 0.2, ω_n = 5 rad/s, σ = 10 (§5.4.1).
+    smoothing : float, optional
+        Weight of ``‖Δk − Δk(k−1)‖²`` in the cost (1 with the scaled cost, 0 with the thesis's).
     gain_range : tuple of float
         The corrected gains k* + Δk stay within [gain_range[0] k*, gain_range[1] k*],
         the upper end lowered until the sampled linearised loop is stable
@@ -203,14 +227,14 @@ class InverseDynamicsSettings(PredictiveSettings):
     """
 
     kind: Literal["inverse-dynamics"] = "inverse-dynamics"
-    smoothing: float = Field(1.0, ge=0, le=1e6)
+    smoothing: float | None = Field(None, ge=0, le=1e6)
     gains: Literal["fixed", "placement"] = "fixed"
     kx: float = Field(1.5, gt=0, le=1e4)
     ky: float = Field(25.0, gt=0, le=1e4)
     ktheta: float = Field(8.0, gt=0, le=1e4)
-    xi: float = Field(0.7, gt=0, lt=1)
-    wn: float = Field(2.0, gt=0, le=1e3)
-    sigma: float = Field(100.0, gt=0, le=1e6)
+    xi: float = Field(0.2, gt=0, lt=1)
+    wn: float = Field(5.0, gt=0, le=1e3)
+    sigma: float = Field(10.0, gt=0, le=1e6)
     gain_range: tuple[float, ...] = Field((0.25, 2.0), min_length=2, max_length=2)
 
 
@@ -224,18 +248,22 @@ def _method(settings: PredictiveSettings, robot: RobotParams, ts: float, referen
         gains = tuple(settings.initial_gains)
         scale = tuple(settings.error_scale)
         limits = _limits(settings, robot, ts)
-        return methods.Pid(robot.max_torque, scale, gains, settings.gain_limit, settings.mixing, limits)
+        sets = settings.horizon if settings.tuning == "per-step" else 1
+        return methods.Pid(robot.max_torque, scale, gains, settings.gain_limit, settings.mixing, limits, sets)
     if isinstance(settings, InverseDynamicsSettings):
         v_r = float(np.median(np.abs(reference.v)))
         w_r = float(np.median(np.abs(reference.w)))
+        schedule = None
         if settings.gains == "placement":
             k = methods.pole_placement(settings.xi, settings.wn, ts, v_r, settings.sigma)
+            schedule = (methods.placement_sum(settings.xi, settings.wn, ts), settings.sigma)
         else:
             k = (settings.kx, settings.ky, settings.ktheta)
         lo, hi = settings.gain_range
         while hi > 1.0 and methods.loop_radius(tuple(hi * g for g in k), v_r, w_r, ts) >= 1.0:
             hi = 0.9 * hi
-        return methods.InverseDynamics(robot, ts, k, tuple(lo * g for g in k), tuple(max(hi, 1.0) * g for g in k))
+        box = tuple(lo * g for g in k), tuple(max(hi, 1.0) * g for g in k)
+        return methods.InverseDynamics(robot, ts, k, *box, schedule)
     limits = _limits(settings, robot, ts)
     law = None
     if limits is not None:  # the comparator's law (5.214) with the default k*, the second warm start
@@ -274,7 +302,7 @@ class PredictiveController:
         """The static configuration of the compiled step for ``reference``."""
         s = self.settings
         predictor, _ = make_predictor(s.predictor, self.identifier, self.robot, self.sample_time)
-        q, r = s.weights
+        q, r = s.weights(reference.name)
         envelope = (math.inf, math.inf)
         if self.identifier is not None:
             data = self.identifier.meta.get("envelope", {})
@@ -287,12 +315,12 @@ class PredictiveController:
             q=q,
             r=r,
             speed_weight=s.speed_weight if s.scaled else 0.0,
-            smoothing=getattr(s, "smoothing", 0.0),
-            anchor=getattr(s, "anchor", 0.0),
+            smoothing=s.extra_weight(getattr(s, "smoothing", 0.0), 1.0),
+            anchor=s.extra_weight(getattr(s, "anchor", 0.0), 1.0),
             scaled=s.scaled,
             exact=s.gradient == "exact",
             optimiser=s.optimiser,
-            iterations=s.iterations,
+            iterations=s.steps,
             rate=s.rate,
             online_rate=s.online_rate if s.predictor == "identifier" else 0.0,
             ff_online_rate=s.feedforward.online_rate,
@@ -302,7 +330,7 @@ class PredictiveController:
             error_scale=(s.position_scale, s.position_scale, s.angle_scale),
             speed_scale=(s.position_scale, 2 * s.angle_scale),
             envelope=envelope,
-            envelope_weight=s.envelope_weight,
+            envelope_weight=s.extra_weight(s.envelope_weight, 10.0),
             limits=_limits(s, self.robot, self.sample_time),
         )
 
@@ -361,7 +389,7 @@ class PredictiveController:
         info["predicted_x"], info["predicted_y"], info["predicted_theta"] = (float(v) for v in predicted[-1])
         p = np.asarray(raw["params"])
         if isinstance(cfg.method, methods.Pid):
-            info.update(zip(TUNED["pid"], (float(g) for g in p), strict=True))
+            info.update(zip(TUNED["pid"], (float(g) for g in p[:9]), strict=True))  # the set applied
         elif isinstance(cfg.method, methods.InverseDynamics):
             gains = np.asarray(cfg.method.gains) + p
             info.update(zip(TUNED["inverse-dynamics"], (float(g) for g in gains), strict=True))

@@ -13,7 +13,9 @@ this policy and minimises the cost over p.
     (`cnpc.control.limits.SpeedLimits.from_fractions`), ``τ_fb = τ(f) − τ_ref``,
     so that the box of p is the limit itself.
 ``Pid`` (§5.3.2.2, 5.89–5.206)
-    p = the nine gains ``[Kp, Ki, Kd]`` for x, y and θ; (5.96–5.98)::
+    p = the nine gains ``[Kp, Ki, Kd]`` for x, y and θ, one set over the
+    horizon (the working default), or one set for each horizon step, 9N
+    values, as (5.147–5.204) write Kp′(k … k+N−1); (5.96–5.98)::
 
         netu_γ = e_γ(k) Kp_γ + (e_γ(k) + e_γ(k−1)) Ki_γ + (e_γ(k) − e_γ(k−1)) Kd_γ
         u_γ = τ_max H(netu_γ),   τ₁ = u_x + u_y,   τ₂ = u_θ          (5.91–5.95)
@@ -109,29 +111,31 @@ class Neural:
 
 @dataclass(frozen=True)
 class Pid:
-    """Self-tuning nonlinear PID feedback: p is the nine gains."""
+    """Self-tuning nonlinear PID feedback: p is the nine gains, or nine for each of ``sets`` horizon steps."""
 
     max_torque: float
     error_scale: tuple[float, float, float]
     initial_gains: tuple[float, float, float]
     gain_limit: float
-    mixing: str = "thesis"
+    mixing: str = "differential"
     limits: SpeedLimits | None = None
+    sets: int = 1  # 1: one set over the horizon; N: the thesis's Kp'(k … k+N−1) (5.147–5.204)
 
     def size(self) -> int:
-        return 9
+        return 9 * self.sets
 
     def initial(self) -> np.ndarray:
-        return np.tile(np.asarray(self.initial_gains, dtype=float), 3)
+        return np.tile(np.asarray(self.initial_gains, dtype=float), 3 * self.sets)
 
     def bounds(self, tau_ff: jnp.ndarray, p_last: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
-        return -jnp.full(9, self.gain_limit), jnp.full(9, self.gain_limit)
+        return -jnp.full(self.size(), self.gain_limit), jnp.full(self.size(), self.gain_limit)
 
     def feedback(self, p: jnp.ndarray, i: int, ctx: Context, carry: Any) -> tuple[jnp.ndarray, Any]:
         raw = frame_error(ctx.ref, ctx.q)
         scale = jnp.asarray(self.error_scale)
         e, e_prev = raw / scale, carry / scale
-        gains = p.reshape(3, 3)  # rows x, y, θ; columns Kp, Ki, Kd
+        j = min(i, self.sets - 1)
+        gains = p[9 * j : 9 * j + 9].reshape(3, 3)  # rows x, y, θ; columns Kp, Ki, Kd
         net = e * gains[:, 0] + (e + e_prev) * gains[:, 1] + (e - e_prev) * gains[:, 2]
         h = jnp.tanh(0.5 * net)  # H(netu), the bipolar sigmoid (5.93-5.95)
         if self.mixing == "differential":  # u_x drives both wheels, u_y + u_θ steers
@@ -148,7 +152,8 @@ class Pid:
         return lim.torques(ctx.speeds, end) - ctx.tau_ref, raw
 
     def shift(self, p: jnp.ndarray) -> jnp.ndarray:
-        return p
+        """The next sample's warm start: the same gains, or the sets moved on by one, the last repeated."""
+        return p if self.sets == 1 else jnp.concatenate([p[9:], p[-9:]])
 
 
 @dataclass(frozen=True)
@@ -160,6 +165,19 @@ class InverseDynamics:
     gains: tuple[float, float, float]  # k* = (k_x 1/s, k_y 1/m², k_θ 1/m)
     lower: tuple[float, float, float]  # the corrected gains' box
     upper: tuple[float, float, float]
+    schedule: tuple[float, float] | None = None  # (z₁ + z₂ + z₃ + 3, σ): k* placed at every v_r (5.232, 5.235)
+
+    def base_gains(self, v_r: Any) -> jnp.ndarray:
+        """k* at reference speed ``v_r``: the fixed gains, or the placement's schedule (5.232, 5.235).
+
+        Scheduled, ``k_x* = k_θ* = (z₁ + z₂ + z₃ + 3) / (Ts (1 + v_r))`` and ``k_y* = σ |v_r|`` at the
+        speed of the sample the law is applied at; the corrections Δk are added to them.
+        """
+        if self.schedule is None:
+            return jnp.asarray(self.gains)
+        total, sigma = self.schedule
+        k = total / (self.ts * (1.0 + v_r))
+        return jnp.stack([k, sigma * jnp.abs(v_r), k])
 
     def size(self) -> int:
         return 3
@@ -173,7 +191,7 @@ class InverseDynamics:
 
     def command(self, p: jnp.ndarray, ctx: Context) -> jnp.ndarray:
         """The velocity law (5.214): ``[v_c, ω_c]``."""
-        kx, ky, kt = jnp.asarray(self.gains) + p
+        kx, ky, kt = self.base_gains(ctx.v_next) + p
         e = frame_error(ctx.ref, ctx.q)
         v_c = ctx.v_next * jnp.cos(e[2]) + kx * e[0]
         w_c = ctx.w_next + ctx.v_next * (ky * e[1] + kt * jnp.sin(e[2]))
@@ -206,21 +224,40 @@ def error_rate(error: np.ndarray, v_r: float, w_r: float, gains: tuple[float, fl
     return np.array([w * ey - kx * ex, -w * ex + v_r * np.sin(et), -v_r * (ky * ey + kt * np.sin(et))])
 
 
-def pole_placement(xi: float, wn: float, ts: float, v_r: float, sigma: float) -> tuple[float, float, float]:
-    """The gains k* of (5.225–5.232) with the gain schedule (5.235) for k_y*.
+def placement_sum(xi: float, wn: float, ts: float) -> float:
+    """``z₁ + z₂ + z₃ + 3`` of the desired poles (5.225–5.227), the numerator of (5.232).
 
-    ``z₁ = −e^{−2ξω_nTs}``, ``z₂,₃ = −e^{(−ξ ± j√(1−ξ²)) ω_n Ts}``;
-    ``k_x* = k_θ* = (z₁ + z₂ + z₃ + 3) / (Ts (1 + v_r))``; ``k_y* = σ |v_r|``.
+    ``z₁ = −e^{−2ξω_nTs}``, ``z₂,₃ = −e^{(−ξ ± j√(1−ξ²)) ω_n Ts}``.
     """
     z1 = -np.exp(-2 * xi * wn * ts)
     z23 = -np.exp((-xi + 1j * np.sqrt(1 - xi**2)) * wn * ts)
-    total = z1 + 2 * z23.real
-    k = float((total + 3) / (ts * (1 + v_r)))
+    return float(z1 + 2 * z23.real + 3)
+
+
+def pole_placement(xi: float, wn: float, ts: float, v_r: float, sigma: float) -> tuple[float, float, float]:
+    """The gains k* of (5.225–5.232) with the gain schedule (5.235) for k_y*, at one reference speed.
+
+    ``k_x* = k_θ* = (z₁ + z₂ + z₃ + 3) / (Ts (1 + v_r))`` (`placement_sum`); ``k_y* = σ |v_r|``.
+    """
+    k = placement_sum(xi, wn, ts) / (ts * (1 + v_r))
     return k, float(sigma * abs(v_r)), k
 
 
+def appendix_f_radius(gains: tuple[float, float, float], v_r: float, w_r: float, ts: float) -> float:
+    """Spectral radius of the thesis's own sampled loop: (F-2) by forward differences, ``I + Ts A``.
+
+    ``A = [[−k_x, w_r, 0], [−w_r, 0, v_r], [0, −k_y v_r, −k_θ v_r]]`` is (5.219) linearised about
+    e = 0 with the speeds tracked exactly; its characteristic polynomial is (5.228), and (5.232) sets its
+    Z² coefficient (the sum of the poles) to the desired one.  It leaves out the sample the torques take to
+    change the speeds, which `loop_radius` keeps.
+    """
+    kx, ky, kt = gains
+    a = np.array([[-kx, w_r, 0.0], [-w_r, 0.0, v_r], [0.0, -ky * v_r, -kt * v_r]])
+    return float(np.max(np.abs(np.linalg.eigvals(np.eye(3) + ts * a))))
+
+
 def loop_radius(gains: tuple[float, float, float], v_r: float, w_r: float, ts: float) -> float:
-    """Spectral radius of the sampled, linearised closed loop (Appendix F; docs/thesis.md, the Appendix F row).
+    """Spectral radius of our sampled, linearised closed loop (docs/thesis.md, the Appendix F row).
 
     State ``[e_x, e_y, e_θ, δv, δω]`` (δ: speed minus the reference's).  The
     inverse dynamics take the speeds from δ(k) to the law's (5.214) by k+1

@@ -30,8 +30,12 @@ the reference torques alone and weighted like the others: they make the
 speed at the horizon's end visible, which a pose cost at the samples alone
 leaves free (a period-2 ringing between sample points; with N = 1 it is
 marginally stable even on the exact model).  ``cost = "thesis"`` is (5.37)
-as written: ``½ Q Σ ‖e‖² + ½ R Σ ‖τ_fb‖²`` in m, rad and N m, no coast and
-no speed term.
+as written: ``½ Q Σ_{i=1..N} ‖e_i‖² + ½ R Σ_{i=0..N−1} ‖τ_fb,i‖²`` in m, rad
+and N m, with the thesis's Q for the reference (0.01, 0.025, 0.02) and R = 1,
+and nothing else: no coast, no speed term, no envelope penalty, no PID anchor
+and no smoothing of the inverse dynamics' gains (each can be asked for by
+setting its weight).  The robot-frame error has the norm of the world-frame
+one of (5.37) in x, y; e_θ is wrapped.
 
 The wheel-speed limit
 ---------------------
@@ -49,12 +53,13 @@ The gradient
 ------------
 ``gradient = "exact"``: forward-mode autodiff through the whole rollout
 (context units, fed-back poses and the policy's dependence on them).
-``gradient = "thesis"`` (5.71–5.86, docs/thesis.md, D21): each predicted
-pose depends on p only through the torque just before it, through the
-one-step Jacobian ∂q_m(k+i)/∂τ(k+i−1), the paths through the recurrent
-state and the fed-back poses dropped.  It is built by stopping the gradient
-on everything the rollout carries and letting each step's pose vary with
-its torque through that one-step Jacobian.
+``gradient = "thesis"`` (5.71–5.86, 5.152–5.204, 5.283–5.305; docs/thesis.md,
+D21): each predicted pose depends on p only through the torque just before
+it, through the one-step Jacobian ∂q_m(k+i)/∂τ(k+i−1), the paths through
+the recurrent state and the fed-back poses dropped.  It is built by stopping
+the gradient on everything the rollout carries (the predicted poses, speeds
+and the PID's error memory the policies read, too) and letting each step's
+pose vary with its torque through that one-step Jacobian.
 """
 
 from __future__ import annotations
@@ -153,14 +158,17 @@ def rollout(
     pose_res, torque_res, speed_res, envelope_res, poses, taus = [], [], [], [], [], []
     speeds = speed_estimate(qp, q, tp, cfg.robot, cfg.ts, jnp)
     for i in range(cfg.horizon + cfg.coast):
-        ctx = Context(qp, q, tp, ref[i], v[i], w[i], v[i + 1], w[i + 1], tau_ff[i], speeds)
+        # The thesis's gradient (5.71-5.86, 5.152-5.204): the policy reads the predicted poses, speeds and its
+        # memory as constants, so p reaches pose i+1 only through the torque just before it.
+        seen = (qp, q, tp, speeds, carry) if cfg.exact else sg((qp, q, tp, speeds, carry))
+        ctx = Context(*seen[:3], ref[i], v[i], w[i], v[i + 1], w[i + 1], tau_ff[i], seen[3])
         if i < cfg.horizon:
-            u, carry = method.feedback(p, i, ctx, carry)
+            u, carry = method.feedback(p, i, ctx, seen[4])
         else:
             u = jnp.zeros(2)
         tau = jnp.clip(tau_ff[i] + u, -cfg.max_torque, cfg.max_torque)
         if cfg.limits is not None:  # every predicted sample ends within the wheel-speed limit
-            tau = cfg.limits.govern(speeds, tau)
+            tau = cfg.limits.govern(seen[3], tau)
             u = tau - tau_ff[i]  # the feedback the governed torques amount to
         if i < cfg.horizon:
             torque_res.append(u / cfg.max_torque if cfg.scaled else u)
@@ -174,7 +182,8 @@ def rollout(
         if cfg.speed_weight > 0:
             dv = mean - mean_speeds(ref[i], ref[i + 1], cfg.ts, jnp)
             speed_res.append(dv / jnp.asarray(cfg.speed_scale))
-        if np.isfinite(cfg.envelope[0]):  # decision 13: predictions beyond the data are not to be relied on
+        # Predictions beyond the data are not to be relied on (docs/thesis.md, *Envelope penalty*).
+        if cfg.envelope_weight > 0 and np.isfinite(cfg.envelope[0]):
             beyond = jnp.maximum(jnp.abs(mean) - jnp.asarray(cfg.envelope), 0.0)
             envelope_res.append(beyond / jnp.asarray(cfg.speed_scale))
         poses.append(q_next)
