@@ -24,7 +24,7 @@ LAYERS = [
     {"record", "simulate", "metrics"},
     {"folders", "plots", "output", "hardware", "tables"},
     {"scenario"},
-    {"pipeline", "experiments"},
+    {"pipeline", "experiments", "reproduce"},
     {"cli", "__init__", "__main__"},
 ]
 ALLOWED_UPWARD = {("record", "plots"), ("record", "output")}

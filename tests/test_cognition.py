@@ -105,7 +105,7 @@ def test_thesis_cases_plan_with_every_method(case):
         assert not segments_cross(stretch[:-1], stretch[1:], result.grown[0].vertices).any()
     assert lengths["pso"] <= lengths["spline"] + 1e-12
     assert lengths["pso"] <= 1.05 * lengths["shortest"]
-    if case in SHORTEST:  # our start and end points are the thesis's: the yardstick of decision 9
+    if case in SHORTEST:  # our start and end points are the thesis's: the yardstick of docs/thesis.md S4
         assert lengths["shortest"] == pytest.approx(SHORTEST[case], abs=1e-3)
 
 

@@ -210,7 +210,7 @@ def test_excitation_is_seeded_and_bounded():
     c = excite(PLANT, 300, settings, seed=6)
     assert not np.allclose(a.states, c.states)
     assert np.max(np.abs(a.torques)) <= PLANT.robot.max_torque
-    assert np.max(np.abs(a.states[:, 3])) < 0.4  # decision 10: speeds within about 0.35 m/s
+    assert np.max(np.abs(a.states[:, 3])) < 0.4  # docs/thesis.md D19: speeds within about 0.35 m/s
     assert np.max(np.hypot(a.states[:, 0], a.states[:, 1])) < 2.5
     for kind in ("aprbs", "prbs"):
         open_loop = excite(PLANT, 100, ExcitationSettings(kind=kind, amplitude=0.002), seed=1)

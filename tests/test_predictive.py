@@ -351,3 +351,36 @@ def test_the_track_carries_the_reference_on_at_its_last_speeds():
     np.testing.assert_allclose(np.hypot(pose[40:, 0], pose[40:, 1]), 1.0, atol=1e-9)  # still on the unit circle
     np.testing.assert_allclose(np.diff(pose[39:, 2]), ref.w[-1] * ref.sample_time, atol=1e-12)
     np.testing.assert_allclose(np.asarray(track.tau_id)[40:], 0.0, atol=1e-12)  # no acceleration past the end
+
+
+def test_the_thesis_feedforward_step_descends_the_measured_error(identifier):
+    """(5.20, 5.28) on-line: w ← w − η ∇½‖e‖², e = R(θ_m)(q(k) − q_m(k)), checked by finite differences."""
+    from jax.flatten_util import ravel_pytree
+
+    cfg, prob, st = _problem(identifier, "neural", k=3, feedforward={"online": "thesis"})
+    state = st["state"]
+    assert cfg.ff_online == "thesis"
+    ref = np.asarray(st["track"].pose)
+    history = (state.q_prev2, state.q_prev, state.tau_prev2, state.tau_prev, ref[2], ref[3], state.ff_prev2,
+               state.ff_prev)  # fmt: skip
+    pose = jnp.asarray(state.q_prev) + jnp.array([0.01, -0.02, 0.05])  # a measured pose off the identifier's
+    flat, unravel = ravel_pytree(state.ff.params)
+
+    def half_square(x):
+        f = state.ff._replace(params=unravel(x))
+        applied = state.tau_prev + feedforward.torques(f, ref[3], ref[2], state.ff_prev2) - state.ff_prev
+        q_m, _ = cfg.predictor.one_step(prob.pparams, state.recurrent, *history[:3], applied)
+        d = np.asarray(pose - q_m)
+        c, s = np.cos(float(q_m[2])), np.sin(float(q_m[2]))
+        e = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1], d[2]])
+        return 0.5 * e @ e
+
+    rate = 1e-3
+    new = feedforward.thesis_update(cfg.predictor, prob.pparams, state.recurrent, state.ff, history, pose, rate)
+    step = (ravel_pytree(new.params)[0] - flat) / rate
+    h = 1e-6
+    for i in np.random.default_rng(0).choice(flat.shape[0], 4, replace=False):
+        e_i = jnp.zeros_like(flat).at[i].set(h)
+        fd = (half_square(flat + e_i) - half_square(flat - e_i)) / (2 * h)
+        assert float(step[i]) == pytest.approx(-fd, rel=1e-4, abs=1e-9)
+    assert half_square(ravel_pytree(new.params)[0]) < half_square(flat)

@@ -32,7 +32,10 @@ jax.config.update("jax_enable_x64", True)
 # (the test suite does: twice this session a full run aborted inside XLA's serialisation of an executable for
 # the on-disk cache, while other processes shared that cache).
 if os.environ.get("CNPC_JAX_CACHE", "1") != "0":
-    jax.config.update("jax_compilation_cache_dir", str(default_cache_dir() / "xla"))
+    # ``xla-lru``, not the ``xla`` of the unbounded cache before it: the bounded cache reads an access-time file
+    # beside every entry when it evicts, and one entry without one (all of an older ``xla``) failed every later
+    # write with a warning.
+    jax.config.update("jax_compilation_cache_dir", str(default_cache_dir() / "xla-lru"))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
     # A bounded cache (the least recently used programs go past 2 GiB), and with a bound JAX takes a file lock
     # round every read and write: without one, the workers of `cnpc compare` write and read the same entry at

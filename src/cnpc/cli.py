@@ -26,6 +26,7 @@ if TYPE_CHECKING:
     from cnpc.scenario import Scenario
 
 from cnpc.errors import CnpcError
+from cnpc.reproduce import TABLES
 
 EXIT_USAGE = 2
 
@@ -124,6 +125,15 @@ def _parser() -> argparse.ArgumentParser:
     sweep.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override in every run")
     sweep.add_argument("--out", metavar="DIR", default="results/sweep", help="results folder (results/sweep)")
     sweep.add_argument("--jobs", type=_positive, metavar="N", help="worker processes (default: one a core)")
+    reproduce = sub.add_parser(
+        "reproduce", help="the thesis's tables of chapters 5 and 6, faithful and with the defaults, beside its numbers"
+    )
+    reproduce.add_argument("--out", metavar="DIR", default="results/reproduce", help="results folder")
+    reproduce.add_argument(
+        "--only", action="append", choices=TABLES, metavar="TABLE", help=f"one of {', '.join(TABLES)} (repeatable)"
+    )
+    reproduce.add_argument("--jobs", type=_positive, metavar="N", help="worker processes (default: one a core)")
+    reproduce.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override in every run")
     show = sub.add_parser("show", help="print the metrics of a results folder")
     show.add_argument("directory", metavar="DIR")
     export = sub.add_parser("export", help="export a run's wheel commands to a real robot")
@@ -199,6 +209,19 @@ def _sweep(args: argparse.Namespace, console: Console) -> None:
     save(args.out, "sweep", rows, markdown(header, cells, "cnpc sweep"), sweep_figure(rows, keys))
     console.print(simple_table(header, cells, "sweep"))
     console.print(f"results in {args.out}/sweep.json, sweep.md and sweep.png")
+
+
+def _reproduce(args: argparse.Namespace, console: Console) -> None:
+    from cnpc import reproduce
+
+    jobs = reproduce.jobs(tuple(args.only) if args.only else reproduce.TABLES)
+    for job in jobs:
+        job["set"] = list(args.set)
+    rows = _experiment(jobs, "reproduce", args, console)
+    text = reproduce.report(rows)
+    reproduce.save(args.out, rows, text)
+    failed = sum("error" in row for row in rows)
+    console.print(f"{len(rows)} runs, {failed} failed; results in {args.out}/reproduce.md, reproduce.json and figures")
 
 
 def _run(args: argparse.Namespace, console: Console) -> None:
@@ -303,6 +326,7 @@ def main(argv: list[str] | None = None) -> int:
             "identify": _identify,
             "plan": _plan,
             "compare": _compare,
+            "reproduce": _reproduce,
             "sweep": _sweep,
             "show": _show,
             "export": _export,

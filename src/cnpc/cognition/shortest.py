@@ -6,7 +6,7 @@ obstacle's interior (grown by ``margin``); Dijkstra finds the shortest path.
 With convex polygonal obstacles the shortest collision-free path is a
 polyline through such vertices, so this is exact (up to the push).  It serves
 as `method = "shortest"` and as the check every other planner is judged by
-(docs/thesis.md, chapter 6, the "(decision 9)" row).
+(docs/thesis.md, S4).
 """
 
 from __future__ import annotations

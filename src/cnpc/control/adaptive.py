@@ -324,6 +324,7 @@ class PredictiveController:
             rate=s.rate,
             online_rate=s.online_rate if s.predictor == "identifier" else 0.0,
             ff_online_rate=s.feedforward.online_rate,
+            ff_online=s.feedforward.online,
             max_torque=self.robot.max_torque,
             robot=self.robot,
             ts=self.sample_time,
@@ -368,6 +369,7 @@ class PredictiveController:
             tau_prev=jnp.zeros(2),
             ff=ff,
             ff_prev=jnp.zeros(2),
+            ff_prev2=jnp.zeros(2),
             p=jnp.asarray(cfg.method.initial()),
             e_prev=jnp.zeros(3),
         )

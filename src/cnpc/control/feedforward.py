@@ -4,7 +4,7 @@ Equations
 ---------
 An MLP ``ni``-``hidden``-2 (`cnpc.nn.mlp`, 8-16-2 in the thesis) maps
 
-    Z(k) = [q_r(k+1), q_r(k), τ_ref(k−1)]          (docs/thesis.md, the "decision 3" row)
+    Z(k) = [q_r(k+1), q_r(k), τ_ref(k−1)]          (docs/thesis.md, D22)
 
 normalised (poses by the reference's mean and spread, torques by
 max_torque) to ``τ_ref(k) = [τ_ref1, τ_ref2]`` (right, left), N m.  Its own
@@ -29,7 +29,8 @@ refined on E (stage 2); both stages are Levenberg–Marquardt on the weights
 (the thesis uses the delta rule; LM reaches its minimum in tens of
 iterations instead of thousands of epochs).  On-line (5.25–5.28), one
 gradient step on the current sample's term of E follows every sample, with
-rate ``online_rate``.
+rate ``online_rate`` (``online = "reference"``), or the thesis's step on the
+error between the measured and the identified pose (``online = "thesis"``).
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ import hashlib
 import json
 from functools import partial
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 from jax.flatten_util import ravel_pytree
@@ -67,8 +68,16 @@ class FeedforwardSettings(Settings):
     indirect_iterations : int
         LM iterations of stage 2, the indirect training through the predictor (20; 0 skips it).
     online_rate : float
-        η of the on-line step (5.25–5.28), one normalised step a sample, in
-        [0, 2) (0.1; 0 freezes the network; see `online_update`).
+        η of the on-line step (5.25–5.28), one step a sample, in [0, 2)
+        (0.01; 0 freezes the network).
+    online : {"reference", "thesis"}
+        What the on-line step learns from.  ``"reference"`` (the working
+        default, `online_update`): the current sample's term of E along the
+        reference, a normalised step.  ``"thesis"`` (`thesis_update`): the
+        error between the measured pose q(k) and the identifier's q_m(k)
+        for the torques applied, a plain gradient step, as §5.3.1 says the
+        weights are updated after each sample "to minimise the error between
+        q and q_m" with the chain of (5.20, 5.28).
     seed : int
         Seed of the initial weights.
     """
@@ -77,6 +86,7 @@ class FeedforwardSettings(Settings):
     fit_iterations: int = Field(60, ge=1, le=10_000)
     indirect_iterations: int = Field(20, ge=0, le=10_000)
     online_rate: float = Field(0.01, ge=0, lt=2)
+    online: Literal["reference", "thesis"] = "reference"
     seed: int = Field(0, ge=0, le=2**31 - 2)
 
 
@@ -326,6 +336,31 @@ def online_update(predictor, pparams, s, ff: Feedforward, window: tuple, scale, 
     J = jax.jacrev(residual)(flat)
     step = vjp(r)[0] / (jnp.sum(J**2) + 1.0)
     return ff._replace(params=unravel(flat - rate * step))
+
+
+def thesis_update(predictor, pparams, s, ff: Feedforward, history: tuple, pose, rate) -> Feedforward:
+    """The thesis's on-line step (5.20, 5.28): ``w ← w + η (∂q_m(k)/∂w)ᵀ e``, e = R(θ_m)(q(k) − q_m(k)).
+
+    ``history = (q(k−2), q(k−1), τ(k−2), τ(k−1), q_r(k−1), q_r(k), τ_ref(k−2), τ_ref(k−1))``; ``s`` the
+    identifier's recurrent state before pattern k−1.  q_m(k) is the identifier's pose for the torques
+    applied, τ(k−1) = τ_ref(k−1) + τ_fb(k−1), in which τ_ref(k−1) = torques(w; q_r(k), q_r(k−1),
+    τ_ref(k−2)) varies with the weights (the Jacobian (5.19) through the network, 5.16–5.28); e is the
+    robot-frame error of (5.14) with the measured pose in place of the reference.  A plain gradient step
+    on ½‖e‖², as the thesis takes it (`online_update` normalises its own).
+    """
+    q2, q1, tau2, tau1, qr1, qr, ref2, ref1 = history
+    flat, unravel = ravel_pytree(ff.params)
+
+    def error(x):
+        f = ff._replace(params=unravel(x))
+        applied = tau1 + torques(f, qr, qr1, ref2) - ref1  # the feedback part of τ(k−1) held
+        q_m, _ = predictor.one_step(pparams, s, q2, q1, tau2, applied)
+        c, sn = jnp.cos(q_m[2]), jnp.sin(q_m[2])
+        d = pose - q_m
+        return jnp.stack([c * d[0] + sn * d[1], -sn * d[0] + c * d[1], d[2]])
+
+    e, vjp = jax.vjp(error, flat)
+    return ff._replace(params=unravel(flat - rate * vjp(e)[0]))
 
 
 def cache_key(predictor: Any, pparams: Any, arrays: tuple[np.ndarray, ...], details: dict[str, Any]) -> str:

@@ -12,7 +12,7 @@ the cost (`cnpc.control.predictive`), so J is the thesis's quadratic cost
     only if it lowers J (λ shrinks by 3 on success and grows by 10 on failure),
     warm-started from the previous sample's solution.  A few iterations
     converge this small least-squares problem where the fixed-step rule does
-    not (decision 11).
+    not (docs/thesis.md, *Scaled cost*).
 ``gradient_steps``
     The thesis's rule (``optimiser = "thesis"``): ``p ← p − η ∂J/∂p``
     (5.38–5.50, 5.59–5.76, 5.99–5.102), ``iterations`` times, projected on

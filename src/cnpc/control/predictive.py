@@ -12,8 +12,9 @@ Each sample k, from the measured pose q(k):
    methodology's policy (`cnpc.control.methods`), torques
    ``τ = sat(τ_ref + τ_fb)`` (5.51–5.52); the cost is minimised over the
    methodology's decision vector p by `cnpc.control.optimiser`.
-4. **Apply** the first torque pair (receding horizon; docs/thesis.md, the 5.38–5.88 row) and adapt the
-   feedforward network (5.25–5.28).
+4. **Apply** the first torque pair (receding horizon; docs/thesis.md, D23) and adapt the
+   feedforward network (5.25–5.28; `cnpc.control.feedforward.online_update`, or the thesis's
+   `thesis_update` on the error between q(k) and the identifier's q_m(k)).
 
 The cost
 --------
@@ -103,6 +104,7 @@ class State(NamedTuple):
     tau_prev: jnp.ndarray  # τ(k−1)
     ff: ffw.Feedforward  # the feedforward network (adapted on-line)
     ff_prev: jnp.ndarray  # τ_ref(k−1)
+    ff_prev2: jnp.ndarray  # τ_ref(k−2)
     p: jnp.ndarray  # the warm start of the decision vector
     e_prev: jnp.ndarray  # the robot-frame error at k−1 (the PID's memory)
 
@@ -127,6 +129,7 @@ class Config:
     rate: float
     online_rate: float
     ff_online_rate: float
+    ff_online: str  # "reference" (ours) or "thesis": what the feedforward network adapts from
     max_torque: float
     robot: Any
     ts: float
@@ -297,7 +300,14 @@ def step(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track: Tr
     tau = taus[0]
     ref, tau_ff = prob.ref, prob.tau_ff
     ff = state.ff
-    if cfg.ff_online_rate > 0:  # static, as above
+    if cfg.ff_online_rate > 0 and cfg.ff_online == "thesis":  # static, as above
+        history = (
+            state.q_prev2, state.q_prev, state.tau_prev2, state.tau_prev, track.pose[jnp.maximum(k - 1, 0)], ref[0],
+            state.ff_prev2, state.ff_prev,
+        )  # fmt: skip
+        learned = ffw.thesis_update(cfg.predictor, prob.pparams, state.recurrent, ff, history, pose, cfg.ff_online_rate)
+        ff = _where(k > 0, learned, ff)
+    elif cfg.ff_online_rate > 0:
         window = (track.pose[jnp.maximum(k - 1, 0)], ref[0], ref[1], state.ff_prev, track.tau_id[k], track.weight[k])
         ff = ffw.online_update(
             cfg.predictor, prob.pparams, prob.recurrent, state.ff, window, jnp.asarray(cfg.error_scale), cfg.robot,
@@ -305,8 +315,8 @@ def step(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track: Tr
         )  # fmt: skip
     e_now = frame_error(ref[0], pose)
     new = State(
-        prob.pparams, prob.recurrent, prob.q_prev, pose, state.tau_prev, tau, ff, tau_ff[0], cfg.method.shift(sol.p),
-        e_now,
+        prob.pparams, prob.recurrent, prob.q_prev, pose, state.tau_prev, tau, ff, tau_ff[0], state.ff_prev,
+        cfg.method.shift(sol.p), e_now,
     )  # fmt: skip
     starts = jnp.vstack([pose[None], poses[:-1]])
     speeds = mean_speeds(starts, poses, cfg.ts, jnp)
