@@ -21,6 +21,12 @@ THESIS = {  # case: (obstacle centre, trajectory kind); every obstacle 0.18 x 0.
     "square": ((0.5, 0.0), "square"),
 }
 SHORTEST = {"circle": 0.5738, "square": 0.6092}  # docs/thesis.md, chapter 6: between the thesis's start and end points
+THESIS_POINTS = {"circle": ((0.17, 0.9854), (-0.1782, 0.984)), "square": ((0.3125, 0.0), (0.6875, 0.0))}
+QUOTED = {  # docs/thesis.md, chapter 6, in the thesis's set-up
+    "lemniscate": {"spline": 0.2959, "pso": 0.2959, "shortest": 0.2959},
+    "circle": {"pso": 0.5749, "spline": 0.5774},
+    "square": {"pso": 0.6097, "spline": 0.6135},
+}
 
 
 def _inside_exactly(poly: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -97,8 +103,14 @@ def test_thesis_cases_plan_with_every_method(case):
         result = plan(ref, obstacle, ROBOT, faithful, np.random.default_rng(0))
         (detour,) = result.detours
         lengths[method] = detour.distance
-        assert detour.speed <= ROBOT.max_speed + 1e-12
         new = result.reference
+        # the speed the new reference asks for, from its own poses (not the planner's claim): within the limit
+        chords = np.hypot(*np.diff(new.pose[detour.start : detour.end + 1, :2], axis=0).T)
+        assert np.max(chords) / new.sample_time <= ROBOT.max_speed + 1e-9
+        if case in THESIS_POINTS:  # docs/thesis.md, chapter 6: the thesis's start and end points (§6.3)
+            start, end = THESIS_POINTS[case]
+            np.testing.assert_allclose(detour.start_point, start, atol=6e-4)
+            np.testing.assert_allclose(detour.end_point, end, atol=6e-4)
         assert detour.replaced == detour.samples  # no lead in the thesis's set-up
         assert new.samples == ref.samples + detour.planned_samples - detour.replaced
         stretch = new.pose[detour.start : detour.end + 1, :2]
@@ -107,6 +119,8 @@ def test_thesis_cases_plan_with_every_method(case):
     assert lengths["pso"] <= 1.05 * lengths["shortest"]
     if case in SHORTEST:  # our start and end points are the thesis's: the yardstick of docs/thesis.md S4
         assert lengths["shortest"] == pytest.approx(SHORTEST[case], abs=1e-3)
+    for method, length in QUOTED[case].items():  # the lengths docs/thesis.md quotes
+        assert lengths[method] == pytest.approx(length, abs=6e-4)
 
 
 def test_the_swarm_is_seeded():
@@ -144,7 +158,8 @@ def test_a_run_with_a_planner_reports_its_detours():
     (replan,) = metrics["replans"]
     assert replan["method"] == "shortest" and replan["samples"] >= 6
     assert replan["samples"] < replan["replaced"] <= replan["samples"] + 8  # the lead: up to 4 samples each way
-    assert replan["planned_samples"] >= replan["replaced"] and replan["speed"] <= 0.165
+    assert replan["planned_samples"] >= replan["replaced"]
+    assert metrics["obstacles"]["collisions"] == 0
     assert set(replan["window_mse"]) == {"x", "y", "theta"} and len(metrics["compute"]["planning_ms"]) == 1
     assert cnpc.run({**scenario, "planner": {}}).metrics["replans"][0]["method"] == "pso"  # the default
     assert cnpc.run({**scenario, "planner": {"method": "none"}}).metrics["replans"] == []

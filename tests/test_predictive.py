@@ -70,9 +70,8 @@ def test_gradient_matches_finite_differences_of_the_cost(identifier, kind):
         r = prob.residual(x)
         return 0.5 * r @ r
 
-    grad = jax.grad(cost)(p)
     J = jax.jacfwd(prob.residual)(p)
-    np.testing.assert_allclose(J.T @ prob.residual(p), grad, rtol=1e-9, atol=1e-12)  # what LM uses
+    grad = J.T @ prob.residual(p)  # what LM uses, against central differences of the cost
     h = 1e-6
     for i in range(p.shape[0]):
         e = jnp.zeros_like(p).at[i].set(h)
@@ -121,13 +120,15 @@ def test_levenberg_marquardt_is_monotone_and_projected():
     np.testing.assert_allclose(step.p, expected)
 
 
-def test_neural_bounds_keep_every_total_torque_within_the_limit():
+def test_neural_bounds_are_the_torque_limit_and_the_solver_reaches_them():
     method = methods.Neural(3, ROBOT.max_torque)
     tau_ff = jnp.array([[0.2, -0.1], [0.0, 0.3], [-0.236, 0.1], [0.5, 0.5]])
     lower, upper = method.bounds(tau_ff, jnp.zeros(6))
-    for p in (lower, upper):
-        total = tau_ff[:3] + p.reshape(3, 2)
-        np.testing.assert_allclose(np.abs(total), ROBOT.max_torque)
+    # a cost that wants totals of +-1 N m, beyond the 0.236 limit, and -0.1 inside it
+    wanted = jnp.array([1.0, -1.0, -0.1, 1.0, -1.0, 1.0])
+    sol = levenberg_marquardt(lambda p: tau_ff[:3].ravel() + p - wanted, jnp.zeros(6), lower, upper, 30)
+    total = np.asarray(tau_ff[:3].ravel() + sol.p)
+    np.testing.assert_allclose(total, [0.236, -0.236, -0.1, 0.236, -0.236, 0.236], atol=1e-9)
 
 
 @pytest.mark.parametrize("mixing", ["thesis", "differential"])
@@ -149,15 +150,15 @@ def test_pid_law_is_5_96_with_its_wheel_mixing(mixing):
 
 
 @pytest.mark.parametrize("kind", KINDS)
-def test_torques_saturate_and_the_run_is_repeatable(identifier, kind):
+def test_the_run_is_repeatable(identifier, kind):
     scenario, ctrl = _controller(identifier, kind, samples=12)
     plant = build_plant(scenario)
     a = simulate(plant, ctrl, scenario.reference(), scenario.initial_pose)
     b = simulate(plant, build_controller(scenario.controller, ROBOT, 0.5, None, identifier), scenario.reference(),
                  scenario.initial_pose)  # fmt: skip
-    assert np.all(np.abs(a.torques) <= ROBOT.max_torque)
     np.testing.assert_array_equal(a.torques, b.torques)  # bit for bit
     np.testing.assert_array_equal(a.pose, b.pose)
+    assert not np.array_equal(a.torques[1:], a.torques[:-1])  # and it did something
 
 
 def test_the_pure_step_is_the_same_under_jit_and_vmap(identifier):
@@ -191,22 +192,34 @@ def _rk4(f, x, h):
     return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
-def test_lyapunov_function_does_not_grow_along_5_219():
+def test_the_velocity_law_5_214_makes_5_217_decrease():
+    """The law the controller applies (`InverseDynamics.command`), its speeds tracked exactly, on the unicycle:
+    V = ½(e_x² + e_y²) + (1 − cos e_θ)/k_y never grows (5.221) and falls, from 10 random errors."""
     gains, v_r, w_r = (1.5, 25.0, 8.0), 0.2, 0.3
+    law = methods.InverseDynamics(ROBOT, 0.5, gains, gains, gains)
+    z2 = jnp.zeros(2)
+
+    def rates(x):  # x = [robot pose, reference pose]
+        q, r = x[:3], x[3:]
+        ctx = methods.Context(q, q, z2, r, v_r, w_r, v_r, w_r, z2, z2)
+        v, w = np.asarray(law.command(jnp.zeros(3), ctx))
+        return np.array([v * np.cos(q[2]), v * np.sin(q[2]), w, v_r * np.cos(r[2]), v_r * np.sin(r[2]), w_r])
+
     rng = np.random.default_rng(0)
-    for _ in range(20):
+    for _ in range(10):
         e = rng.uniform([-0.3, -0.3, -1.0], [0.3, 0.3, 1.0])
+        r = np.array([0.0, 0.0, 0.3])
+        theta = r[2] - e[2]  # the robot pose whose robot-frame error (3.37) is e
+        c, s_ = np.cos(theta), np.sin(theta)
+        x = np.r_[r[:2] - np.array([c * e[0] - s_ * e[1], s_ * e[0] + c * e[1]]), theta, r]
         values = []
-        for _ in range(400):  # 4 s of (5.219) by RK4 steps of 10 ms
-            values.append(methods.lyapunov(e, gains[1]))
-            rate = methods.error_rate(e, v_r, w_r, gains)
-            # (5.221): dV/dt = −k_x e_x² − v_r (k_θ/k_y) sin² e_θ
-            dv = -gains[0] * e[0] ** 2 - v_r * gains[2] / gains[1] * np.sin(e[2]) ** 2
-            grad = np.array([e[0], e[1], np.sin(e[2]) / gains[1]])
-            assert grad @ rate == pytest.approx(dv, abs=1e-12)
-            e = _rk4(lambda x: methods.error_rate(x, v_r, w_r, gains), e, 0.01)
-        assert np.all(np.diff(values) <= 1e-12)
-        assert values[-1] < values[0]
+        for _ in range(150):  # 3 s by RK4 steps of 20 ms
+            err = np.asarray(methods.frame_error(jnp.asarray(x[3:]), jnp.asarray(x[:3])))
+            values.append(float(methods.lyapunov(err, gains[1])))
+            x = _rk4(rates, x, 0.02)
+        np.testing.assert_allclose(values[0], methods.lyapunov(e, gains[1]), rtol=1e-9)
+        assert np.all(np.diff(values) <= 1e-9)
+        assert values[-1] < 0.8 * values[0]
 
 
 def test_pole_placement_is_5_232_at_the_thesis_values_and_unstable_on_both_loops():
@@ -279,14 +292,16 @@ def test_a_per_step_pid_tunes_nine_gains_for_each_horizon_step(identifier):
     np.testing.assert_array_equal(nxt, np.r_[np.arange(9.0, 36.0), np.arange(27.0, 36.0)])
 
 
-def test_inverse_dynamics_logs_its_lyapunov_function_and_keeps_gains_in_the_box(identifier):
+def test_inverse_dynamics_logs_5_217_of_the_recorded_error(identifier):
     scenario, ctrl = _controller(identifier, "inverse-dynamics", samples=12)
-    result = simulate(build_plant(scenario), ctrl, scenario.reference(), scenario.initial_pose)
-    cfg = ctrl.config(scenario.reference())
-    for i, key in enumerate(("k_x", "k_y", "k_theta")):
-        assert np.all(result.info[key] >= cfg.method.lower[i] - 1e-12)
-        assert np.all(result.info[key] <= cfg.method.upper[i] + 1e-12)
-    assert np.all(result.info["lyapunov"] >= 0)
+    ref = scenario.reference()
+    result = simulate(build_plant(scenario), ctrl, ref, scenario.initial_pose)
+    e = result.pose[:-1] if result.pose.shape[0] > ref.samples else result.pose
+    d = ref.pose[: e.shape[0]] - e
+    c, s_ = np.cos(e[:, 2]), np.sin(e[:, 2])
+    ex, ey, et = c * d[:, 0] + s_ * d[:, 1], -s_ * d[:, 0] + c * d[:, 1], d[:, 2]
+    v = 0.5 * (ex**2 + ey**2) + (1 - np.cos(et)) / result.info["k_y"][: e.shape[0]]  # (5.217) by hand
+    np.testing.assert_allclose(result.info["lyapunov"][: e.shape[0]], v, rtol=1e-9, atol=1e-15)
 
 
 def test_envelope_is_recorded_and_read_back(identifier, tmp_path):

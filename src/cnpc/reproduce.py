@@ -216,7 +216,7 @@ def _sweep_table(rows: list[dict], key: str) -> tuple[list[str], list[list[str]]
 NOTES = {
     "5.1-5.3": "Tables 5.1-5.3: MSE over k >= 1, disturbance on, the thesis's initial poses; the thesis gives N = 5.",
     "6.1-6.3": "Tables 6.1-6.3: the first detour on each case, tracked by the neural methodology (N = 5); "
-    "T = the detour's samples x Ts; the window MSE is over the samples the detour replaced.",
+    "T = phi x Ts, phi the detour's sample intervals (docs/thesis.md S5); the window MSE is over its samples.",
     "fig5.8": "Fig. 5.8: neural, N = 1, lemniscate; Q / R in the thesis's units (the working defaults' scaled "
     "cost is run at 100 x Q, its Q = 1 being the thesis's 0.01). The thesis finds Q = 0.01, R = 1 best.",
     "fig5.11": "Fig. 5.11: neural on the lemniscate, N = 1 ... 10. The thesis finds N = 5 best "

@@ -216,14 +216,6 @@ def lyapunov(error: np.ndarray, ky: float) -> np.ndarray:
     return 0.5 * (e[..., 0] ** 2 + e[..., 1] ** 2) + (1.0 - np.cos(e[..., 2])) / ky
 
 
-def error_rate(error: np.ndarray, v_r: float, w_r: float, gains: tuple[float, float, float]) -> np.ndarray:
-    """The closed-loop error dynamics under the law (5.214) with exact speed tracking (5.219), ``(3,)``."""
-    ex, ey, et = np.asarray(error, dtype=float)
-    kx, ky, kt = gains
-    w = w_r + v_r * (ky * ey + kt * np.sin(et))
-    return np.array([w * ey - kx * ex, -w * ex + v_r * np.sin(et), -v_r * (ky * ey + kt * np.sin(et))])
-
-
 def placement_sum(xi: float, wn: float, ts: float) -> float:
     """``z₁ + z₂ + z₃ + 3`` of the desired poles (5.225–5.227), the numerator of (5.232).
 
