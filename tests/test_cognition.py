@@ -21,11 +21,15 @@ THESIS = {  # case: (obstacle centre, trajectory kind); every obstacle 0.18 x 0.
     "square": ((0.5, 0.0), "square"),
 }
 SHORTEST = {"circle": 0.5738, "square": 0.6092}  # docs/thesis.md, chapter 6: between the thesis's start and end points
-THESIS_POINTS = {"circle": ((0.17, 0.9854), (-0.1782, 0.984)), "square": ((0.3125, 0.0), (0.6875, 0.0))}
+POINTS = {  # docs/thesis.md, chapter 6: the thesis's on the circle and the square; ours on the lemniscate
+    "circle": ((0.17, 0.9854), (-0.1782, 0.984)),
+    "square": ((0.3125, 0.0), (0.6875, 0.0)),
+    "lemniscate": ((1.1113, 0.8443), (1.4072, 0.8443)),
+}
 QUOTED = {  # docs/thesis.md, chapter 6, in the thesis's set-up
     "lemniscate": {"spline": 0.2959, "pso": 0.2959, "shortest": 0.2959},
-    "circle": {"pso": 0.5749, "spline": 0.5774},
-    "square": {"pso": 0.6097, "spline": 0.6135},
+    "circle": {"pso": 0.5758, "spline": 0.5774},
+    "square": {"pso": 0.6107, "spline": 0.6135},
 }
 
 
@@ -107,10 +111,9 @@ def test_thesis_cases_plan_with_every_method(case):
         # the speed the new reference asks for, from its own poses (not the planner's claim): within the limit
         chords = np.hypot(*np.diff(new.pose[detour.start : detour.end + 1, :2], axis=0).T)
         assert np.max(chords) / new.sample_time <= ROBOT.max_speed + 1e-9
-        if case in THESIS_POINTS:  # docs/thesis.md, chapter 6: the thesis's start and end points (§6.3)
-            start, end = THESIS_POINTS[case]
-            np.testing.assert_allclose(detour.start_point, start, atol=6e-4)
-            np.testing.assert_allclose(detour.end_point, end, atol=6e-4)
+        start, end = POINTS[case]
+        np.testing.assert_allclose(detour.start_point, start, atol=6e-4)
+        np.testing.assert_allclose(detour.end_point, end, atol=6e-4)
         assert detour.replaced == detour.samples  # no lead in the thesis's set-up
         assert new.samples == ref.samples + detour.planned_samples - detour.replaced
         stretch = new.pose[detour.start : detour.end + 1, :2]

@@ -281,15 +281,22 @@ def test_the_thesis_rule_takes_one_step_a_sample_unless_told():
     assert adaptive.NeuralSettings(optimiser="thesis", iterations=4).steps == 4
 
 
-def test_a_per_step_pid_tunes_nine_gains_for_each_horizon_step(identifier):
-    cfg, prob, st = _problem(identifier, "pid", k=2, horizon=4, tuning="per-step", coast=0, speed_weight=0.0)
-    assert cfg.method.size() == 36 and st["state"].p.shape == (36,)  # Kp', Ki', Kd' (k ... k+N-1), 5.147-5.149
+@pytest.mark.parametrize(
+    ("kind", "width", "extra"),
+    [("pid", 9, {}), ("inverse-dynamics", 3, {"kx": 0.1, "ky": 1.0, "ktheta": 0.5})],  # gains that do not saturate
+)
+def test_a_per_step_methodology_tunes_a_set_for_each_horizon_step(identifier, kind, width, extra):
+    # Kp', Ki', Kd' (k ... k+N-1) of (5.147-5.149); Δk' (k ... k+N-1) of (5.283-5.305)
+    kw = {"tuning": "per-step", "coast": 0, "speed_weight": 0.0, **extra}
+    cfg, prob, st = _problem(identifier, kind, k=2, horizon=4, **kw)
+    n = 4 * width
+    assert cfg.method.size() == n and st["state"].p.shape == (n,)
     J = np.asarray(jax.jacfwd(prob.residual)(st["state"].p + 0.01))
     for i in range(4):  # pose k+i+1 depends on the sets of steps 0 ... i only
-        assert np.all(J[3 * i : 3 * i + 3, 9 * (i + 1) :] == 0.0)
-        assert np.any(J[3 * i : 3 * i + 3, 9 * i : 9 * i + 9] != 0.0)
-    nxt = cfg.method.shift(jnp.arange(36.0))
-    np.testing.assert_array_equal(nxt, np.r_[np.arange(9.0, 36.0), np.arange(27.0, 36.0)])
+        assert np.all(J[3 * i : 3 * i + 3, width * (i + 1) : n] == 0.0)
+        assert np.any(J[3 * i : 3 * i + 3, width * i : width * i + width] != 0.0)
+    nxt = cfg.method.shift(jnp.arange(float(n)))
+    np.testing.assert_array_equal(nxt, np.r_[np.arange(width, n), np.arange(n - width, n)])
 
 
 def test_inverse_dynamics_logs_5_217_of_the_recorded_error(identifier):

@@ -24,7 +24,7 @@ def test_every_table_runs_both_set_ups_and_the_faithful_one_is_the_thesis():
             if c.kind == "pid":
                 assert (c.mixing, c.tuning) == ("thesis", "per-step")
             if c.kind == "inverse-dynamics":
-                assert (c.gains, c.xi, c.wn, c.sigma) == ("placement", 0.2, 5.0, 10.0)
+                assert (c.gains, c.xi, c.wn, c.sigma, c.tuning) == ("placement", 0.2, 5.0, 10.0, "per-step")
             if job["table"] == "5.1-5.3":
                 assert c.weights(scenario.reference().name) == (THESIS_Q[job["case"]], 1.0)
             if job["table"] == "6.1-6.3":

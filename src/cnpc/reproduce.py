@@ -7,7 +7,8 @@ Every table is run in two set-ups:
     with the case's Q and R = 1, one fixed gradient step a sample, the
     one-step Jacobians, the feedforward network adapted from the error
     between the measured and the identified pose, the PID's own wheel mixing
-    and per-step gains, the placement at ξ = 0.2, ω_n = 5 rad/s, σ = 10; for
+    and per-step gains, the placement at ξ = 0.2, ω_n = 5 rad/s, σ = 10 with
+    per-step corrections; for
     chapter 6 the thesis's
     growth (0.06, 0.07 m) with no margin, rounding or lead.
 ``defaults``
@@ -53,7 +54,7 @@ FAITHFUL_COMMON = {"cost": "thesis", "optimiser": "thesis", "gradient": "thesis"
 FAITHFUL = {
     "neural": FAITHFUL_COMMON,
     "pid": {**FAITHFUL_COMMON, "mixing": "thesis", "tuning": "per-step"},
-    "inverse-dynamics": {**FAITHFUL_COMMON, "gains": "placement"},
+    "inverse-dynamics": {**FAITHFUL_COMMON, "gains": "placement", "tuning": "per-step"},
 }
 """The controller keys of the faithful set-up, by methodology (docs/thesis.md, *The faithful set-up*)."""
 

@@ -224,6 +224,10 @@ class InverseDynamicsSettings(PredictiveSettings):
         The corrected gains k* + Δk stay within [gain_range[0] k*, gain_range[1] k*],
         the upper end lowered until the sampled linearised loop is stable
         (`cnpc.control.methods.loop_radius` < 1; docs/thesis.md, the Appendix F row).
+    tuning : {"shared", "per-step"}
+        One Δk tuned over the whole horizon (the working default), or one for
+        each horizon step, 3N values, as (5.283–5.305) write Δk′(k … k+N−1)
+        (the thesis's); the first step's is applied and logged.
     """
 
     kind: Literal["inverse-dynamics"] = "inverse-dynamics"
@@ -236,6 +240,7 @@ class InverseDynamicsSettings(PredictiveSettings):
     wn: float = Field(5.0, gt=0, le=1e3)
     sigma: float = Field(10.0, gt=0, le=1e6)
     gain_range: tuple[float, ...] = Field((0.25, 2.0), min_length=2, max_length=2)
+    tuning: Literal["shared", "per-step"] = "shared"
 
 
 def _limits(settings: PredictiveSettings, robot: RobotParams, ts: float) -> SpeedLimits | None:
@@ -263,7 +268,8 @@ def _method(settings: PredictiveSettings, robot: RobotParams, ts: float, referen
         while hi > 1.0 and methods.loop_radius(tuple(hi * g for g in k), v_r, w_r, ts) >= 1.0:
             hi = 0.9 * hi
         box = tuple(lo * g for g in k), tuple(max(hi, 1.0) * g for g in k)
-        return methods.InverseDynamics(robot, ts, k, *box, schedule)
+        sets = settings.horizon if settings.tuning == "per-step" else 1
+        return methods.InverseDynamics(robot, ts, k, *box, schedule, sets)
     limits = _limits(settings, robot, ts)
     law = None
     if limits is not None:  # the comparator's law (5.214) with the default k*, the second warm start
@@ -393,6 +399,7 @@ class PredictiveController:
         if isinstance(cfg.method, methods.Pid):
             info.update(zip(TUNED["pid"], (float(g) for g in p[:9]), strict=True))  # the set applied
         elif isinstance(cfg.method, methods.InverseDynamics):
+            p = p[:3]  # the set applied
             gains = np.asarray(cfg.method.gains) + p
             info.update(zip(TUNED["inverse-dynamics"], (float(g) for g in gains), strict=True))
             info["dk_x"], info["dk_y"], info["dk_theta"] = (float(g) for g in p)

@@ -29,7 +29,8 @@ this policy and minimises the cost over p.
     frictionless robot for metres a second in one sample, which the
     governor clips, so the gains would have no gradient.
 ``InverseDynamics`` (§5.3.2.3, 5.207–5.305)
-    p = the corrections ``Δk = [Δk_x, Δk_y, Δk_θ]`` to the gains k*; the
+    p = the corrections ``Δk = [Δk_x, Δk_y, Δk_θ]`` to the gains k*, one set
+    over the horizon or one for each horizon step (5.283–5.305); the
     velocity law (5.214) with ``k = k* + Δk``::
 
         v_c = v_r cos e_θ + k_x e_x
@@ -158,7 +159,7 @@ class Pid:
 
 @dataclass(frozen=True)
 class InverseDynamics:
-    """Nonlinear inverse-dynamic feedback: p is the gain corrections Δk."""
+    """Nonlinear inverse-dynamic feedback: p is the gain corrections Δk, or one Δk for each of ``sets`` steps."""
 
     robot: RobotParams
     ts: float
@@ -166,6 +167,7 @@ class InverseDynamics:
     lower: tuple[float, float, float]  # the corrected gains' box
     upper: tuple[float, float, float]
     schedule: tuple[float, float] | None = None  # (z₁ + z₂ + z₃ + 3, σ): k* placed at every v_r (5.232, 5.235)
+    sets: int = 1  # 1: one Δk over the horizon; N: the thesis's Δk′(k … k+N−1) (5.283–5.305)
 
     def base_gains(self, v_r: Any) -> jnp.ndarray:
         """k* at reference speed ``v_r``: the fixed gains, or the placement's schedule (5.232, 5.235).
@@ -180,14 +182,14 @@ class InverseDynamics:
         return jnp.stack([k, sigma * jnp.abs(v_r), k])
 
     def size(self) -> int:
-        return 3
+        return 3 * self.sets
 
     def initial(self) -> np.ndarray:
-        return np.zeros(3)
+        return np.zeros(self.size())
 
     def bounds(self, tau_ff: jnp.ndarray, p_last: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
         k = jnp.asarray(self.gains)
-        return jnp.asarray(self.lower) - k, jnp.asarray(self.upper) - k
+        return jnp.tile(jnp.asarray(self.lower) - k, self.sets), jnp.tile(jnp.asarray(self.upper) - k, self.sets)
 
     def command(self, p: jnp.ndarray, ctx: Context) -> jnp.ndarray:
         """The velocity law (5.214): ``[v_c, ω_c]``."""
@@ -199,7 +201,8 @@ class InverseDynamics:
 
     def feedback(self, p: jnp.ndarray, i: int, ctx: Context, carry: Any) -> tuple[jnp.ndarray, Any]:
         speeds = ctx.speeds
-        target = self.command(p, ctx)
+        j = min(i, self.sets - 1)
+        target = self.command(p[3 * j : 3 * j + 3], ctx)
         # The reference torques already supply the reference's own change of speed.
         own = jnp.stack([ctx.v_next - ctx.v_r, ctx.w_next - ctx.w_r])
         accel = (target - speeds - own) / self.ts
@@ -207,7 +210,8 @@ class InverseDynamics:
         return wheel_torques(body, self.robot, jnp), carry
 
     def shift(self, p: jnp.ndarray) -> jnp.ndarray:
-        return p
+        """The next sample's warm start: the same Δk, or the sets moved on by one, the last repeated."""
+        return p if self.sets == 1 else jnp.concatenate([p[3:], p[-3:]])
 
 
 def lyapunov(error: np.ndarray, ky: float) -> np.ndarray:
