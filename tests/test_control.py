@@ -38,20 +38,20 @@ class TestControllerContract:
         sim = scenario.simulation
         return build_controller(scenario.controller, scenario.robot, sim.sample_time, None, scenario._test_identifier)
 
-    def test_is_rebuilt_from_its_written_settings(self, scenario):
-        """The settings a results folder records (JSON) give back a controller that acts the same."""
-        written = scenario.controller.model_dump(mode="json")
-        again = load_scenario({"controller": written, "simulation": {"samples": 30}})
-        assert again.controller == scenario.controller
-        pose = np.array(scenario.initial_pose) + 0.02
-        taus = []
-        for s in (scenario, again):
-            s._test_identifier = scenario._test_identifier
-            ctrl = self.build(s)
-            assert ctrl.name == scenario.controller.kind
-            state = ctrl.reset(s.reference(), pose)
-            taus.append(ctrl.step(state, pose, 0)[1])
-        np.testing.assert_array_equal(taus[0], taus[1])
+    def test_sets_off_along_the_path_from_rest(self, scenario):
+        """On the reference's first pose, at rest, with the reference moving off: the first torques drive
+        both wheels forward (τ_R + τ_L > 0), and turn the way the reference turns next (the sign of τ_R − τ_L,
+        a faster right wheel turning left, docs/thesis.md D1)."""
+        ctrl = self.build(scenario)
+        ref = load_scenario({"trajectory": {"kind": "circle"}, "simulation": {"samples": 30}}).reference()
+        assert ref.w[1] > 0.05  # counter-clockwise
+        pose = np.array(ref.pose[0])
+        state = ctrl.reset(ref, pose)
+        tau = np.zeros(2)
+        for k in range(2):  # at rest: the same pose twice
+            state, tau, _ = ctrl.step(state, pose, k)
+        assert tau[0] + tau[1] > 0
+        assert np.sign(tau[0] - tau[1]) == np.sign(ref.w[1])
 
     def test_step_returns_bounded_finite_torques_and_flat_info(self, scenario):
         ctrl = self.build(scenario)
