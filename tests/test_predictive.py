@@ -406,3 +406,26 @@ def test_the_thesis_feedforward_step_descends_the_measured_error(identifier):
         fd = (half_square(flat + e_i) - half_square(flat - e_i)) / (2 * h)
         assert float(step[i]) == pytest.approx(-fd, rel=1e-4, abs=1e-9)
     assert half_square(ravel_pytree(new.params)[0]) < half_square(flat)
+
+
+def test_the_thesis_pid_gradient_reads_the_errors_as_constants_5_155(identifier):
+    """With ``gradient = "thesis"``: ∂τ₁(t+i)/∂Kp_x = τ_max f′(netu_x) e_x(t+i) (5.155) and its siblings, the
+    errors of the predicted poses held; τ₁ = u_x + u_y, τ₂ = u_θ (5.91–5.92)."""
+    kw = {"gradient": "thesis", "cost": "thesis", "mixing": "thesis", "coast": 0, "horizon": 3}
+    _, prob, st = _problem(identifier, "pid", k=0, **kw)
+    p = st["state"].p + 0.01
+    _, poses, taus = prob.rollout(p)
+    assert np.all(np.abs(np.asarray(taus)) < ROBOT.max_torque)  # unsaturated, so τ_fb is the law's
+    J = np.asarray(jax.jacfwd(prob.residual)(p))[9:15].reshape(3, 2, 9)  # the torque rows, √R = 1
+    pose = np.asarray(load_scenario({}).initial_pose)
+    qs = [pose] + [np.asarray(q) for q in poses[:-1]]
+    errors = [np.asarray(methods.frame_error(prob.ref[i], jnp.asarray(qs[i]))) for i in range(3)]
+    gains = np.asarray(p).reshape(3, 3)
+    for i in range(3):
+        e, e_prev = errors[i], errors[max(i - 1, 0)]
+        terms = np.stack([e, e + e_prev, e - e_prev], axis=1)  # ∂netu/∂[Kp, Ki, Kd] per axis
+        h = np.tanh(0.5 * np.sum(gains * terms, axis=1))
+        du = ROBOT.max_torque * 0.5 * (1 - h**2)[:, None] * terms  # (axis, gain)
+        expected = np.zeros((2, 9))
+        expected[0, 0:3], expected[0, 3:6], expected[1, 6:9] = du[0], du[1], du[2]
+        np.testing.assert_allclose(J[i], expected, rtol=1e-9, atol=1e-12)
