@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 
 from cnpc import reproduce
 from cnpc.control.adaptive import THESIS_Q
@@ -77,3 +79,14 @@ def test_a_reproduction_writes_its_tables_and_figures(default_identifier, tmp_pa
     assert {p.name for p in out.iterdir()} >= {"reproduce.md", "reproduce.json", "fig5.11.png"}
     assert len(json.loads((out / "reproduce.json").read_text())) == 2
     assert "## Fig. 5.11" in (out / "reproduce.md").read_text()
+
+
+def test_a_bad_override_is_one_line_and_writes_nothing(tmp_path):
+    out = tmp_path / "reproduce"
+    for bad in (["--set", "controller.horizon=99"], ["--only", "5.4"]):
+        done = subprocess.run(
+            [sys.executable, "-m", "cnpc", "reproduce", "--out", str(out), *bad], capture_output=True, text=True
+        )
+        assert done.returncode == 2 and "Traceback" not in done.stderr
+        assert done.stderr.strip().splitlines()[-1].count("error") == 1
+        assert not out.exists()

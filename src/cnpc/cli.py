@@ -213,8 +213,10 @@ def _sweep(args: argparse.Namespace, console: Console) -> None:
 
 def _reproduce(args: argparse.Namespace, console: Console) -> None:
     from cnpc import reproduce
+    from cnpc.scenario import load_scenario
 
     jobs = reproduce.jobs(tuple(args.only) if args.only else reproduce.TABLES)
+    load_scenario(jobs[0]["scenario"], args.set)  # a bad --set is one line now, not a failed row per run
     for job in jobs:
         job["set"] = list(args.set)
     rows = _experiment(jobs, "reproduce", args, console)
