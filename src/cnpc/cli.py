@@ -184,7 +184,7 @@ def _compare(args: argparse.Namespace, console: Console) -> None:
         job["set"] = [*job.get("set", []), *args.set]
     rows = _experiment(jobs, "compare", args, console)
     cells = table_rows(rows)
-    save(args.out, "compare", rows, markdown(COLUMNS, cells, "cnpc compare (MSE over k >= 1)"), None)
+    save(args.out, "compare", rows, markdown(COLUMNS, cells, "cnpc compare (MSE over k >= 1)"), {})
     console.print(simple_table(COLUMNS, cells, "compare"))
     console.print(f"results in {args.out}/compare.json and compare.md")
 
@@ -206,7 +206,7 @@ def _sweep(args: argparse.Namespace, console: Console) -> None:
     rows = _experiment(jobs, "sweep", args, console)
     keys = list(grid)
     header, cells = sweep_cells(rows, keys)
-    save(args.out, "sweep", rows, markdown(header, cells, "cnpc sweep"), sweep_figure(rows, keys))
+    save(args.out, "sweep", rows, markdown(header, cells, "cnpc sweep"), {"sweep": sweep_figure(rows, keys)})
     console.print(simple_table(header, cells, "sweep"))
     console.print(f"results in {args.out}/sweep.json, sweep.md and sweep.png")
 

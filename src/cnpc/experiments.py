@@ -149,8 +149,11 @@ def prepare(jobs: list[Job]) -> None:
             load_or_train(plant, scenario.identifier, scenario.simulation.seed)
 
 
-def save(directory: str | Path, kind: str, rows: list[dict], text: str, figure: Callable[[Path], None] | None) -> Path:
-    """Write ``DIR/{kind}.json`` (one object a run), ``DIR/{kind}.md`` and the figure, all or nothing."""
+def save(
+    directory: str | Path, kind: str, rows: list[dict], text: str, figures: dict[str, Callable[[Path], None]]
+) -> Path:
+    """Write ``DIR/{kind}.json`` (one object a run), ``DIR/{kind}.md`` and ``DIR/{name}.png`` for each of
+    ``figures`` (name → a function drawing to a path), all or nothing."""
     from cnpc.folders import write_atomically
     from cnpc.output import strict_json
 
@@ -159,8 +162,8 @@ def save(directory: str | Path, kind: str, rows: list[dict], text: str, figure: 
     def fill(tmp: Path) -> None:
         (tmp / f"{kind}.json").write_text(data)
         (tmp / f"{kind}.md").write_text(text)
-        if figure is not None:
-            figure(tmp / f"{kind}.png")
+        for name, draw in figures.items():
+            draw(tmp / f"{name}.png")
 
     return write_atomically(directory, fill, kind, {"name": kind, "scenario_sha256": None})
 
@@ -179,7 +182,8 @@ def run_jobs(jobs: list[Job], workers: int | None = None, done: Callable[[int], 
     return [row for row in rows if row is not None]
 
 
-def _fmt(value: Any, digits: int = 2) -> str:
+def fmt(value: Any, digits: int = 2) -> str:
+    """A table cell: ``digits`` of scientific notation, ``–`` for None or a non-finite float."""
     if value is None or (isinstance(value, float) and not math.isfinite(value)):
         return "–"
     return f"{value:.{digits}e}" if isinstance(value, float) else str(value)
@@ -237,15 +241,15 @@ def table_rows(rows: list[dict]) -> list[list[str]]:
             [
                 name,
                 label,
-                _fmt(m["mse"]["x"]),
-                _fmt(m["mse"]["y"]),
-                _fmt(m["mse"]["theta"]),
+                fmt(m["mse"]["x"]),
+                fmt(m["mse"]["y"]),
+                fmt(m["mse"]["theta"]),
                 " / ".join(f"{v:.2e}" for v in thesis) if thesis and horizon_ok else "",
-                _fmt(_sum(m["mse_all"])),
-                _fmt(_sum(m["mse_steady"])),
+                fmt(_sum(m["mse_all"])),
+                fmt(_sum(m["mse_steady"])),
                 _metres(m["max_abs_error"].get("position_steady")),
                 f"{m['peak']['linear_speed']:.2f}",
-                f"{_fmt(ser['linear'], 3)} / {_fmt(ser['angular'], 3)}" if ser["linear"] is not None else "–",
+                f"{fmt(ser['linear'], 3)} / {fmt(ser['angular'], 3)}" if ser["linear"] is not None else "–",
                 _ringing(m.get("ringing")),
                 f"{m['peak']['wheel_speed']:.3f}",
                 f"{m['compute']['step_ms_median']:.2f}",
@@ -257,7 +261,7 @@ def table_rows(rows: list[dict]) -> list[list[str]]:
 def _ringing(ring: dict[str, Any] | None) -> str:
     if not ring or ring.get("linear") is None:
         return "–"
-    return f"{_fmt(ring['linear'], 3)} / {_fmt(ring['angular'], 3)} / {ring['reversals']}"
+    return f"{fmt(ring['linear'], 3)} / {fmt(ring['angular'], 3)} / {ring['reversals']}"
 
 
 def _metres(value: float | None) -> str:
@@ -289,10 +293,10 @@ def sweep_cells(rows: list[dict], keys: list[str]) -> tuple[list[str], list[list
         cells.append(
             [
                 *point,
-                _fmt(m["mse"]["x"]),
-                _fmt(m["mse"]["y"]),
-                _fmt(m["mse"]["theta"]),
-                _fmt(ser, 3),
+                fmt(m["mse"]["x"]),
+                fmt(m["mse"]["y"]),
+                fmt(m["mse"]["theta"]),
+                fmt(ser, 3),
                 f"{m['compute']['step_ms_median']:.2f}",
             ]
         )

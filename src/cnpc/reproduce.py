@@ -108,15 +108,13 @@ def jobs(only: tuple[str, ...] = TABLES) -> list[Job]:
             for q, r in Q_R:
                 scale = 1.0 if setup == "faithful" else 100.0
                 controller = _controller("neural", setup, horizon=1, q=q * scale, r=r)
-                out.append(_job("fig5.8", setup, "lemniscate", controller))
+                point = {"Q / R": f"{q * scale:g} / {r:g}", "set-up": setup}  # the sweep table's columns
+                out.append({**_job("fig5.8", setup, "lemniscate", controller), "point": point})
         if "fig5.11" in only:
             for n in range(1, 11):
-                out.append(_job("fig5.11", setup, "lemniscate", _controller("neural", setup, horizon=n)))
+                job = _job("fig5.11", setup, "lemniscate", _controller("neural", setup, horizon=n))
+                out.append({**job, "point": {"N": str(n), "set-up": setup}})
     return out
-
-
-def _e(value: float | None) -> str:
-    return "–" if value is None or not math.isfinite(value) else f"{value:.2e}"
 
 
 def _ratio(ours: float | None, thesis: float) -> str:
@@ -132,7 +130,7 @@ def _failed(row: dict[str, Any], width: int) -> list[str]:
 
 
 def _table_5(rows: list[dict]) -> tuple[list[str], list[list[str]]]:
-    from cnpc import experiments
+    from cnpc.experiments import THESIS_TABLES, fmt
 
     header = ["case", "methodology", "N", "set-up", "MSE x", "MSE y", "MSE θ", "thesis x / y / θ (N = 5)",
               "ours / thesis x / y / θ", "max pos. error t ≥ 10 s (m)", "peak wheel (m/s)"]  # fmt: skip
@@ -146,11 +144,11 @@ def _table_5(rows: list[dict]) -> tuple[list[str], list[list[str]]]:
             continue
         m = row["metrics"]
         ours = _mse(m)
-        thesis = experiments.THESIS_TABLES[(job["case"], kind)] if n == 5 else None
+        thesis = THESIS_TABLES[(job["case"], kind)] if n == 5 else None
         steady = m["max_abs_error"].get("position_steady")
         cells.append(
             head
-            + [_e(v) for v in ours]
+            + [fmt(v) for v in ours]
             + [
                 " / ".join(f"{v:.2e}" for v in thesis) if thesis else "",
                 " / ".join(_ratio(o, t) for o, t in zip(ours, thesis, strict=True)) if thesis else "",
@@ -162,6 +160,8 @@ def _table_5(rows: list[dict]) -> tuple[list[str], list[list[str]]]:
 
 
 def _table_6(rows: list[dict]) -> tuple[list[str], list[list[str]]]:
+    from cnpc.experiments import fmt
+
     header = ["case", "method", "set-up", "D (m)", "speed (m/s)", "T (s)", "window MSE x / y / θ",
               "thesis D / speed / T", "thesis MSE x / y / θ", "D ours / thesis", "collisions"]  # fmt: skip
     cells = []
@@ -185,31 +185,12 @@ def _table_6(rows: list[dict]) -> tuple[list[str], list[list[str]]]:
                 f"{d['distance']:.4f}",
                 f"{d['speed']:.4f}",
                 f"{d['samples'] * m['sample_time']:.1f}" if "sample_time" in m else str(d["samples"]),
-                " / ".join(_e(window[k]) for k in ("x", "y", "theta")),
+                " / ".join(fmt(window[k]) for k in ("x", "y", "theta")),
                 f"{thesis[0]} / {thesis[1]} / {thesis[2]}",
                 " / ".join(f"{v:.2e}" for v in thesis[3:]),
                 _ratio(d["distance"], thesis[0]),
                 str(m["obstacles"]["collisions"]),
             ]
-        )
-    return header, cells
-
-
-def _sweep_table(rows: list[dict], key: str) -> tuple[list[str], list[list[str]]]:
-    header = [key, "set-up", "MSE x", "MSE y", "MSE θ", "RMS v−v_r (m/s)", "step ms"]
-    cells = []
-    for row in rows:
-        c = row["job"]["controller"]
-        point = f"{c['q']:g} / {c['r']:g}" if key == "Q / R" else str(c["horizon"])
-        head = [point, row["job"]["setup"]]
-        if "error" in row:
-            cells.append(head + _failed(row, len(header) - 2))
-            continue
-        m = row["metrics"]
-        cells.append(
-            head
-            + [_e(v) for v in _mse(m)]
-            + [_e(m["speed_error_rms"]["linear"]), f"{m['compute']['step_ms_median']:.2f}"]
         )
     return header, cells
 
@@ -228,7 +209,7 @@ TITLES = {"5.1-5.3": "Tables 5.1-5.3", "6.1-6.3": "Tables 6.1-6.3", "fig5.8": "F
 
 def report(rows: list[dict]) -> str:
     """``reproduce.md``: every table run, with the thesis's values beside ours."""
-    from cnpc.experiments import markdown
+    from cnpc.experiments import markdown, sweep_cells
 
     parts = ["# cnpc reproduce\n", "Set-ups: `faithful` is the thesis as written (docs/thesis.md, *The faithful "
              "set-up*); `defaults` the working defaults.\n"]  # fmt: skip
@@ -241,7 +222,7 @@ def report(rows: list[dict]) -> str:
         elif table == "6.1-6.3":
             header, cells = _table_6(mine)
         else:
-            header, cells = _sweep_table(mine, "Q / R" if table == "fig5.8" else "N")
+            header, cells = sweep_cells(mine, ["Q / R" if table == "fig5.8" else "N", "set-up"])
         parts.append(markdown(header, cells, TITLES[table]).replace("# ", "## ", 1) + "\n" + NOTES[table] + "\n")
     return "\n".join(parts)
 
@@ -268,17 +249,7 @@ def figures(rows: list[dict]) -> dict[str, Callable[[Path], None]]:
 
 
 def save(directory: str | Path, rows: list[dict], text: str) -> Path:
-    """Write ``DIR/reproduce.json``, ``reproduce.md`` and the figures, all or nothing."""
-    from cnpc.folders import write_atomically
-    from cnpc.output import strict_json
+    """Write ``DIR/reproduce.json``, ``reproduce.md`` and the figures, all or nothing (`experiments.save`)."""
+    from cnpc.experiments import save as save_experiment
 
-    data = strict_json(rows)
-    draws = figures(rows)
-
-    def fill(tmp: Path) -> None:
-        (tmp / "reproduce.json").write_text(data)
-        (tmp / "reproduce.md").write_text(text)
-        for name, draw in draws.items():
-            draw(tmp / f"{name}.png")
-
-    return write_atomically(directory, fill, "reproduce", {"name": "reproduce", "scenario_sha256": None})
+    return save_experiment(directory, "reproduce", rows, text, figures(rows))

@@ -249,11 +249,11 @@ def _limits(settings: PredictiveSettings, robot: RobotParams, ts: float) -> Spee
 
 
 def _method(settings: PredictiveSettings, robot: RobotParams, ts: float, reference: Reference) -> Any:
+    sets = settings.horizon if getattr(settings, "tuning", "shared") == "per-step" else 1  # the PID's and Δk's
     if isinstance(settings, PidSettings):
         gains = tuple(settings.initial_gains)
         scale = tuple(settings.error_scale)
         limits = _limits(settings, robot, ts)
-        sets = settings.horizon if settings.tuning == "per-step" else 1
         return methods.Pid(robot.max_torque, scale, gains, settings.gain_limit, settings.mixing, limits, sets)
     if isinstance(settings, InverseDynamicsSettings):
         v_r = float(np.median(np.abs(reference.v)))
@@ -268,7 +268,6 @@ def _method(settings: PredictiveSettings, robot: RobotParams, ts: float, referen
         while hi > 1.0 and methods.loop_radius(tuple(hi * g for g in k), v_r, w_r, ts) >= 1.0:
             hi = 0.9 * hi
         box = tuple(lo * g for g in k), tuple(max(hi, 1.0) * g for g in k)
-        sets = settings.horizon if settings.tuning == "per-step" else 1
         return methods.InverseDynamics(robot, ts, k, *box, schedule, sets)
     limits = _limits(settings, robot, ts)
     law = None

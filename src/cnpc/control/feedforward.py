@@ -47,6 +47,7 @@ from pydantic import Field
 
 from cnpc._jax import jax, jnp
 from cnpc.control.base import speed_estimate
+from cnpc.control.methods import frame_error
 from cnpc.control.optimiser import levenberg_marquardt
 from cnpc.identify.model import save_npz
 from cnpc.nn.mlp import MlpParams, init_mlp, mlp
@@ -345,8 +346,8 @@ def thesis_update(predictor, pparams, s, ff: Feedforward, history: tuple, pose, 
     identifier's recurrent state before pattern k−1.  q_m(k) is the identifier's pose for the torques
     applied, τ(k−1) = τ_ref(k−1) + τ_fb(k−1), in which τ_ref(k−1) = torques(w; q_r(k), q_r(k−1),
     τ_ref(k−2)) varies with the weights (the Jacobian (5.19) through the network, 5.16–5.28); e is the
-    robot-frame error of (5.14) with the measured pose in place of the reference.  A plain gradient step
-    on ½‖e‖², as the thesis takes it (`online_update` normalises its own).
+    robot-frame error of (5.14) with the measured pose in place of the reference (`methods.frame_error`, e_θ
+    wrapped).  A plain gradient step on ½‖e‖², as the thesis takes it (`online_update` normalises its own).
     """
     q2, q1, tau2, tau1, qr1, qr, ref2, ref1 = history
     flat, unravel = ravel_pytree(ff.params)
@@ -355,9 +356,7 @@ def thesis_update(predictor, pparams, s, ff: Feedforward, history: tuple, pose, 
         f = ff._replace(params=unravel(x))
         applied = tau1 + torques(f, qr, qr1, ref2) - ref1  # the feedback part of τ(k−1) held
         q_m, _ = predictor.one_step(pparams, s, q2, q1, tau2, applied)
-        c, sn = jnp.cos(q_m[2]), jnp.sin(q_m[2])
-        d = pose - q_m
-        return jnp.stack([c * d[0] + sn * d[1], -sn * d[0] + c * d[1], d[2]])
+        return frame_error(pose, q_m)
 
     e, vjp = jax.vjp(error, flat)
     return ff._replace(params=unravel(flat - rate * vjp(e)[0]))

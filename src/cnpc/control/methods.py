@@ -78,6 +78,17 @@ def frame_error(ref: jnp.ndarray, q: jnp.ndarray) -> jnp.ndarray:
     return jnp.stack([c * d[0] + s * d[1], -s * d[0] + c * d[1], e_theta])
 
 
+def step_set(p: jnp.ndarray, i: int, width: int, sets: int) -> jnp.ndarray:
+    """The ``width`` values of p that horizon step i uses: its own set, or the last one past ``sets``."""
+    j = min(i, sets - 1)
+    return p[width * j : width * j + width]
+
+
+def moved_on(p: jnp.ndarray, width: int) -> jnp.ndarray:
+    """The next sample's warm start of a sequence of sets: moved on by one, the last set repeated."""
+    return jnp.concatenate([p[width:], p[-width:]])
+
+
 @dataclass(frozen=True)
 class Neural:
     """Neural predictive feedback: p is the feedback torque sequence (2N), or its fractions under a limit."""
@@ -101,13 +112,14 @@ class Neural:
         return (-t - tau_ff[: self.horizon]).ravel(), (t - tau_ff[: self.horizon]).ravel()
 
     def feedback(self, p: jnp.ndarray, i: int, ctx: Context, carry: Any) -> tuple[jnp.ndarray, Any]:
+        pair = step_set(p, i, 2, self.horizon)
         if self.limits is None:
-            return p[2 * i : 2 * i + 2], carry
-        return self.limits.from_fractions(ctx.speeds, p[2 * i : 2 * i + 2]) - ctx.tau_ref, carry
+            return pair, carry
+        return self.limits.from_fractions(ctx.speeds, pair) - ctx.tau_ref, carry
 
     def shift(self, p: jnp.ndarray) -> jnp.ndarray:
         """The warm start of the next sample: the sequence moved on by one, its last pair repeated."""
-        return jnp.concatenate([p[2:], p[-2:]])
+        return moved_on(p, 2)
 
 
 @dataclass(frozen=True)
@@ -135,8 +147,7 @@ class Pid:
         raw = frame_error(ctx.ref, ctx.q)
         scale = jnp.asarray(self.error_scale)
         e, e_prev = raw / scale, carry / scale
-        j = min(i, self.sets - 1)
-        gains = p[9 * j : 9 * j + 9].reshape(3, 3)  # rows x, y, θ; columns Kp, Ki, Kd
+        gains = step_set(p, i, 9, self.sets).reshape(3, 3)  # rows x, y, θ; columns Kp, Ki, Kd
         net = e * gains[:, 0] + (e + e_prev) * gains[:, 1] + (e - e_prev) * gains[:, 2]
         h = jnp.tanh(0.5 * net)  # H(netu), the bipolar sigmoid (5.93-5.95)
         if self.mixing == "differential":  # u_x drives both wheels, u_y + u_θ steers
@@ -154,7 +165,7 @@ class Pid:
 
     def shift(self, p: jnp.ndarray) -> jnp.ndarray:
         """The next sample's warm start: the same gains, or the sets moved on by one, the last repeated."""
-        return p if self.sets == 1 else jnp.concatenate([p[9:], p[-9:]])
+        return p if self.sets == 1 else moved_on(p, 9)
 
 
 @dataclass(frozen=True)
@@ -201,8 +212,7 @@ class InverseDynamics:
 
     def feedback(self, p: jnp.ndarray, i: int, ctx: Context, carry: Any) -> tuple[jnp.ndarray, Any]:
         speeds = ctx.speeds
-        j = min(i, self.sets - 1)
-        target = self.command(p[3 * j : 3 * j + 3], ctx)
+        target = self.command(step_set(p, i, 3, self.sets), ctx)
         # The reference torques already supply the reference's own change of speed.
         own = jnp.stack([ctx.v_next - ctx.v_r, ctx.w_next - ctx.w_r])
         accel = (target - speeds - own) / self.ts
@@ -211,7 +221,7 @@ class InverseDynamics:
 
     def shift(self, p: jnp.ndarray) -> jnp.ndarray:
         """The next sample's warm start: the same Δk, or the sets moved on by one, the last repeated."""
-        return p if self.sets == 1 else jnp.concatenate([p[3:], p[-3:]])
+        return p if self.sets == 1 else moved_on(p, 3)
 
 
 def lyapunov(error: np.ndarray, ky: float) -> np.ndarray:
