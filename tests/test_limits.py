@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 import cnpc
 from cnpc._jax import jnp
+from cnpc.control import adaptive, predictive
 from cnpc.control.limits import SpeedLimits
+from cnpc.control.methods import frame_error, lyapunov
+from cnpc.control.registry import build_controller
 from cnpc.identify import cache_path
 from cnpc.metrics import ringing
 from cnpc.pipeline import build_plant, identifier_plant
@@ -138,6 +143,54 @@ def test_the_predicted_wheel_speeds_stay_within_the_bound(kind):
     assert run.metrics["peak"]["wheel_speed"] <= w_max + 0.01  # the disturbance moves a wheel ≤ 0.005 m/s
 
 
+def _limited_problem(kind, limited=True, **settings):
+    """Sample 0's problem on the circle, on the exact model, at N = 2 (a controller with its feedforward trained)."""
+    scenario = load_scenario(
+        {
+            "robot": {"limit_wheel_speed": limited},
+            "trajectory": {"kind": "circle"},
+            "controller": {"kind": kind, "predictor": "model", "horizon": 2, **settings},
+            "simulation": {"samples": 20},
+        }
+    )
+    ctrl = build_controller(scenario.controller, scenario.robot, 0.5, None, None)
+    st = ctrl.reset(scenario.reference(), scenario.initial_pose)
+    args = (st["state"], jnp.asarray(scenario.initial_pose), jnp.asarray(0), st["track"])
+    return st["cfg"], predictive.problem(st["cfg"], *args), args
+
+
+def test_under_a_limit_the_coast_holds_the_last_fractions():
+    # Move blocking: the coast samples apply the last pair of fractions, from the governor's own end speeds;
+    # without a limit they apply the reference torques alone.
+    cfg, prob, _ = _limited_problem("neural")
+    assert (cfg.horizon, cfg.coast) == (2, 3)
+    p = jnp.asarray([0.3, -0.2, 0.8, 0.5])
+    _, _, taus = prob.rollout(p)
+    s = jnp.zeros(2)  # at rest at sample 0
+    for i, tau in enumerate(np.asarray(taus)):
+        pair = p[2 * min(i, 1) : 2 * min(i, 1) + 2]
+        np.testing.assert_allclose(tau, np.asarray(cfg.limits.from_fractions(s, pair)), atol=1e-12)
+        s = cfg.limits.end_speeds(s, tau)
+    free, prob, _ = _limited_problem("neural", limited=False)
+    assert free.coast == 1 and free.terminal_weight == 0.0
+    _, _, taus = prob.rollout(jnp.full(4, 0.01))
+    np.testing.assert_allclose(np.asarray(taus[2]), np.clip(np.asarray(prob.tau_ff[2]), -0.236, 0.236), atol=1e-12)
+
+
+@pytest.mark.parametrize("kind", ["neural", "pid"])
+def test_the_terminal_cost_is_the_lyapunov_function_5_217_over_l2(kind):
+    cfg, prob, args = _limited_problem(kind)
+    assert cfg.terminal_weight == 10.0 and cfg.terminal_ky == 25.0
+    p = jnp.full(cfg.method.size(), 0.5)
+    r, poses, _ = prob.rollout(p)
+    r0, _, _ = predictive.problem(dataclasses.replace(cfg, terminal_weight=0.0), *args).rollout(p)
+    e = np.asarray(frame_error(prob.ref[-1], poses[-1]))
+    v = lyapunov(e, 25.0)  # ½(e_x² + e_y²) + (1 − cos e_θ)/k_y
+    assert v > 1e-3
+    assert 0.5 * float(r @ r) - 0.5 * float(r0 @ r0) == pytest.approx(10.0 * v / 0.05**2, rel=1e-10)
+    assert adaptive.NeuralSettings(cost="thesis").terminal(RobotParams(limit_wheel_speed=True)) == 0.0
+
+
 def test_a_controller_limit_holds_on_the_unlimited_plant(default_identifier):
     # The thesis's "never above 0.165 m/s" asked of the controller: the plant does not clip, the
     # governor alone keeps the wheels below the bound, within what the disturbance adds in a sample.
@@ -153,17 +206,18 @@ KANAYAMA_LIMITED = {"lemniscate": 0.295, "circle": 1.97e-2, "square": 4.47e-3}
 
 
 @pytest.mark.parametrize(
-    ("case", "kind"),
-    [("lemniscate", "neural"), ("circle", "neural"), ("square", "neural"), ("square", "pid"),
-     ("square", "inverse-dynamics")],
+    ("case", "kind", "horizon"),
+    [("lemniscate", "neural", 5), ("circle", "neural", 5), ("square", "neural", 5), ("square", "pid", 5),
+     ("square", "inverse-dynamics", 5), ("circle", "neural", 1), ("square", "pid", 1)],
 )  # fmt: skip
-def test_under_the_servos_limit_the_methodologies_track(case, kind, default_identifier):
-    m = cnpc.run(
-        {"trajectory": {"kind": case}, "robot": {"limit_wheel_speed": True}, "controller": {"kind": kind}}
-    ).metrics
+def test_under_the_servos_limit_the_methodologies_track(case, kind, horizon, default_identifier):
+    # N = 1: the two cases that ran late (0.10 and 0.26 m after 10 s) before the coast held p's last set and
+    # the terminal cost (5.217) came in.
+    controller = {"kind": kind, "horizon": horizon}
+    m = cnpc.run({"trajectory": {"kind": case}, "robot": {"limit_wheel_speed": True}, "controller": controller}).metrics
     position = m["mse"]["x"] + m["mse"]["y"]
     assert position < KANAYAMA_LIMITED[case], m["mse"]
-    if kind == "neural":
+    if kind == "neural" and horizon == 5:
         assert position <= 1.5 * NMPC_LIMITED[case], m["mse"]
     if case != "lemniscate":  # the lemniscate's reference runs at up to 0.268 m/s: no robot keeps up
         assert m["max_abs_error"]["position_steady"] < 0.1, m["max_abs_error"]

@@ -44,12 +44,20 @@ class PredictiveSettings(Settings):
     horizon : int
         N, samples whose feedback is optimised (5; 1 to 10).
     coast : int, optional
-        Samples predicted after the horizon with the reference torques alone
-        and weighted like the others (0 to 5; ``cost = "scaled"`` only).
-        Default 1, and 3 under a wheel-speed limit (``max_wheel_speed``),
-        where braking a turn takes two or three samples: with one, the
-        square's corners overshot by up to 0.5 rad on two of three
-        identifiers (docs/thesis.md, D7).
+        Samples predicted after the horizon and weighted like the others
+        (0 to 5; ``cost = "scaled"`` only): with the reference torques alone,
+        or under a wheel-speed limit with the last set of the decision
+        vector held (move blocking).  Default 1, and 3 under a wheel-speed
+        limit (``max_wheel_speed``), where braking a turn takes two or three
+        samples: with one, the square's corners overshot by up to 0.5 rad on
+        two of three identifiers (docs/thesis.md, D7).
+    terminal_weight : float, optional
+        W_T, the weight of the terminal cost: the Lyapunov function (5.217)
+        of the predicted error at the end of the coast, over ℓ²
+        (`cnpc.control.predictive`).  Default 10 under a wheel-speed limit
+        with the scaled cost, 0 otherwise.  At N = 1 under the limit it takes
+        the position error after 10 s on the circle from 0.10–0.11 m to 0.05 m
+        (docs/thesis.md, D7).
     predictor : {"identifier", "model"}
         The learned identifier (default) or the nominal plant equations
         without the disturbance, the perfect-predictor reference.
@@ -99,6 +107,7 @@ class PredictiveSettings(Settings):
 
     horizon: int = Field(5, ge=1, le=10)
     coast: int | None = Field(None, ge=0, le=5)
+    terminal_weight: float | None = Field(None, ge=0, le=1e6)
     predictor: Literal["identifier", "model"] = "identifier"
     optimiser: Literal["lm", "thesis"] = "lm"
     cost: Literal["scaled", "thesis"] = "scaled"
@@ -134,6 +143,12 @@ class PredictiveSettings(Settings):
         if self.coast is not None:
             return self.coast
         return 1 if self.wheel_limit(robot) is None else 3
+
+    def terminal(self, robot: RobotParams) -> float:
+        """W_T in force on ``robot`` (see ``terminal_weight``)."""
+        if self.terminal_weight is not None:
+            return self.terminal_weight
+        return 10.0 if self.scaled and self.wheel_limit(robot) is not None else 0.0
 
     @property
     def steps(self) -> int:
@@ -338,6 +353,8 @@ class PredictiveController:
             envelope=envelope,
             envelope_weight=s.extra_weight(s.envelope_weight, 10.0),
             limits=_limits(s, self.robot, self.sample_time),
+            terminal_weight=s.terminal(self.robot),
+            terminal_ky=InverseDynamicsSettings().ky,
         )
 
     def reset(self, reference: Reference, initial_pose: np.ndarray) -> dict[str, Any]:

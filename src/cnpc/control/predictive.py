@@ -30,7 +30,18 @@ poses) against the reference's, ℓ = 0.05 m, α = 0.1 rad, ℓ_v = 0.05 m/s,
 the reference torques alone and weighted like the others: they make the
 speed at the horizon's end visible, which a pose cost at the samples alone
 leaves free (a period-2 ringing between sample points; with N = 1 it is
-marginally stable even on the exact model).  ``cost = "thesis"`` is (5.37)
+marginally stable even on the exact model).  Under a wheel-speed limit the
+coast instead holds the last set of p (move blocking: the neural
+methodology's last fractions, the PID's gains, the inverse dynamics' Δk),
+and a terminal cost is added (``terminal_weight`` W_T, 10 by default
+there)::
+
+    J_T = W_T V(e_{H}) / ℓ²,   V(e) = ½(e_x² + e_y²) + (1 − cos e_θ)/k_y   (5.217)
+
+the Lyapunov function of the inverse-dynamic law at the end of the coast
+(k_y = 25 m⁻², the comparator's).  Position at the horizon's end counts
+more than heading there, so a short horizon still turns towards the path
+(docs/thesis.md, D7).  ``cost = "thesis"`` is (5.37)
 as written: ``½ Q Σ_{i=1..N} ‖e_i‖² + ½ R Σ_{i=0..N−1} ‖τ_fb,i‖²`` in m, rad
 and N m, with the thesis's Q for the reference (0.01, 0.025, 0.02) and R = 1,
 and nothing else: no coast, no speed term, no envelope penalty, no PID anchor
@@ -138,6 +149,8 @@ class Config:
     envelope: tuple[float, float]  # the predictor's data envelope |v̄|, |ω̄| (m/s, rad/s; inf: none)
     envelope_weight: float
     limits: SpeedLimits | None = None  # the wheel-speed governor (None: no limit in the problem)
+    terminal_weight: float = 0.0  # W_T of the terminal cost (the Lyapunov function 5.217 at the horizon's end)
+    terminal_ky: float = 25.0  # the k_y of that function (1/m²)
 
 
 def _thesis_step(cfg: Config, pparams, s, qp, q, tp, tau):
@@ -146,6 +159,13 @@ def _thesis_step(cfg: Config, pparams, s, qp, q, tp, tau):
     q_next, s2 = cfg.predictor.one_step(pparams, s, qp, q, tp, sg(tau))
     jac = jax.jacfwd(lambda t: cfg.predictor.one_step(pparams, s, qp, q, tp, t)[0])(sg(tau))
     return sg(q_next) + jac @ (tau - sg(tau)), sg(s2)
+
+
+def terminal_residual(ref: jnp.ndarray, q: jnp.ndarray, cfg: Config) -> jnp.ndarray:
+    """``[e_x, e_y, 2 sin(e_θ/2)/√k_y] / ℓ`` of the pose q against ``ref``: ½‖·‖² is V(e)/ℓ², V of (5.217)."""
+    e = frame_error(ref, q)
+    scale = cfg.error_scale[0] if cfg.scaled else 1.0
+    return jnp.stack([e[0], e[1], 2.0 * jnp.sin(0.5 * e[2]) / np.sqrt(cfg.terminal_ky)]) / scale
 
 
 def rollout(
@@ -165,7 +185,7 @@ def rollout(
         # memory as constants, so p reaches pose i+1 only through the torque just before it.
         seen = (qp, q, tp, speeds, carry) if cfg.exact else sg((qp, q, tp, speeds, carry))
         ctx = Context(*seen[:3], ref[i], v[i], w[i], v[i + 1], w[i + 1], tau_ff[i], seen[3])
-        if i < cfg.horizon:
+        if i < cfg.horizon or cfg.limits is not None:  # under a limit the coast holds p's last set
             u, carry = method.feedback(p, i, ctx, seen[4])
         else:
             u = jnp.zeros(2)
@@ -201,6 +221,8 @@ def rollout(
         parts.append(np.sqrt(cfg.speed_weight) * jnp.concatenate(speed_res))
     if envelope_res:
         parts.append(np.sqrt(cfg.envelope_weight) * jnp.concatenate(envelope_res))
+    if cfg.terminal_weight > 0:
+        parts.append(np.sqrt(cfg.terminal_weight) * terminal_residual(ref[len(poses)], poses[-1], cfg))
     if cfg.smoothing > 0:
         parts.append(np.sqrt(cfg.smoothing) * (p - p_last))
     if cfg.anchor > 0:
