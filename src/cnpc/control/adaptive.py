@@ -407,7 +407,7 @@ class PredictiveController:
     def flatten(self, cfg: predictive.Config, raw: dict) -> dict[str, float]:
         """The step's info as flat floats: cost, predicted poses, the methodology's tuned parameters."""
         keys = ("cost", "cost_start", "steps_kept", "outside_envelope", "predicted_wheel_peak")
-        info = {key: float(raw[key]) for key in keys + ("wheel_limit",) if key in raw}
+        info = {key: float(raw[key]) for key in keys + ("wheel_limit", "identifier_error") if key in raw}
         info["tau_ref_right"], info["tau_ref_left"] = float(raw["tau_ref_right"]), float(raw["tau_ref_left"])
         predicted = np.asarray(raw["predicted"])
         info["predicted_x"], info["predicted_y"], info["predicted_theta"] = (float(v) for v in predicted[-1])

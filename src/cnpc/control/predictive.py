@@ -247,19 +247,21 @@ class Problem(NamedTuple):
     tau_ff: jnp.ndarray  # (H, 2) τ_ref(k … k+H−1)
     rollout: Any  # p -> (residuals, poses (H, 3), torques (H, 2))
     fallback: Any = None  # under a limit, a second warm start: the stabilising law's (or the initial gains)
+    seen_error: Any = None  # with on-line learning, ‖q_m(k) − q(k)‖ (x, y; m) of the prediction before the update
 
 
 def problem(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track: Track) -> Problem:
     """Steps 1–2 of the module docstring and the cost of step 3: adapt, then pose sample k's problem."""
     started = k > 0
     H = cfg.horizon + cfg.coast
-    pparams = state.pparams
+    pparams, seen_error = state.pparams, None
     if cfg.online_rate > 0:  # static: with adaptation off the compiled step computes no update at all
-        learned = cfg.predictor.learn(
+        learned, seen = cfg.predictor.learn(
             state.pparams, state.recurrent, state.q_prev2, state.q_prev, state.tau_prev2, state.tau_prev, pose,
             cfg.online_rate,
         )  # fmt: skip
         pparams = _where(started, learned, state.pparams)
+        seen_error = jnp.where(started, jnp.linalg.norm(seen[:2] - pose[:2]), 0.0)
     _, moved = cfg.predictor.one_step(
         pparams, state.recurrent, state.q_prev2, state.q_prev, state.tau_prev2, state.tau_prev
     )
@@ -286,7 +288,9 @@ def problem(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track:
             _, _, law_taus = rollout(cfg, p_law, pparams, start, ref, v, w, tau_ff, e_prev, state.p, law)
             speeds = speed_estimate(q_prev, pose, state.tau_prev, cfg.robot, cfg.ts, jnp)
             fallback = cfg.limits.fractions(speeds, law_taus[: cfg.horizon]).ravel()
-    return Problem(lambda p: roll(p)[0], lower, upper, pparams, recurrent, q_prev, ref, tau_ff, roll, fallback)
+    return Problem(
+        lambda p: roll(p)[0], lower, upper, pparams, recurrent, q_prev, ref, tau_ff, roll, fallback, seen_error
+    )
 
 
 def step(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track: Track) -> tuple[State, jnp.ndarray, dict]:
@@ -357,6 +361,8 @@ def step(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track: Tr
     }
     if cfg.limits is not None:
         info["wheel_limit"] = jnp.asarray(cfg.limits.max_wheel)
+    if prob.seen_error is not None:
+        info["identifier_error"] = prob.seen_error
     return new, tau, info
 
 

@@ -52,11 +52,16 @@ class IdentifierPredictor:
         q_next, state, _ = posture.step(self.form, self.ts, params, ElmanState(*s), q_prev, q, tau_prev, tau)
         return q_next, tuple(state)
 
-    def learn(self, params: posture.PostureModel, s: Any, q_prev, q, tau_prev, tau, q_next, rate) -> Any:
-        """One on-line Appendix-D update on the pattern (q(k−1), q(k), τ(k−1), τ(k)) → q(k+1) (§4.4)."""
+    def learn(
+        self, params: posture.PostureModel, s: Any, q_prev, q, tau_prev, tau, q_next, rate
+    ) -> tuple[posture.PostureModel, jnp.ndarray]:
+        """One on-line Appendix-D update on the pattern (q(k−1), q(k), τ(k−1), τ(k)) → q(k+1) (§4.4).
+
+        Returns the updated weights and q_m(k+1), the prediction of q(k+1) before the update.
+        """
         loss = partial(one_step_pose_loss, self.form, self.ts, params)
-        grads, _ = jax.grad(loss, has_aux=True)(params.params, ElmanState(*s), q_prev, q, tau_prev, tau, q_next)
-        return params._replace(params=jax.tree.map(lambda p, g: p - rate * g, params.params, grads))
+        grads, (pred, _) = jax.grad(loss, has_aux=True)(params.params, ElmanState(*s), q_prev, q, tau_prev, tau, q_next)
+        return params._replace(params=jax.tree.map(lambda p, g: p - rate * g, params.params, grads)), pred
 
 
 @dataclass(frozen=True)
@@ -77,9 +82,9 @@ class ModelPredictor:
         step = make_step(self.robot, Disturbance(amplitude=0.0), self.ts, "rk4", self.substeps)
         return step(jnp.concatenate([q, speeds]), tau, 0.0)[:3], s
 
-    def learn(self, params: Any, s: Any, q_prev, q, tau_prev, tau, q_next, rate) -> Any:
-        """Nothing to learn: the model is fixed."""
-        return params
+    def learn(self, params: Any, s: Any, q_prev, q, tau_prev, tau, q_next, rate) -> tuple[Any, jnp.ndarray]:
+        """Nothing to learn: the model is fixed.  Returns it and its prediction of q(k+1)."""
+        return params, self.one_step(params, s, q_prev, q, tau_prev, tau)[0]
 
 
 Predictor = IdentifierPredictor | ModelPredictor
