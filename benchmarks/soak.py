@@ -15,7 +15,7 @@ feedforward network on, the disturbance on) tracks the lemniscate repeated (peri
 Run::
 
     python benchmarks/soak.py                  # 10,000 samples a methodology, a few minutes each
-    python benchmarks/soak.py --samples 2000   # the short version (tests/test_soak.py runs 1,200)
+    python benchmarks/soak.py --samples 2000   # the short version (tests/test_soak.py runs 600)
 
 Exits 1 if a bound fails.
 """

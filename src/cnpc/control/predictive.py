@@ -161,9 +161,8 @@ def _thesis_step(cfg: Config, pparams, s, qp, q, tp, tau):
     return sg(q_next) + jac @ (tau - sg(tau)), sg(s2)
 
 
-def terminal_residual(ref: jnp.ndarray, q: jnp.ndarray, cfg: Config) -> jnp.ndarray:
-    """``[e_x, e_y, 2 sin(e_θ/2)/√k_y] / ℓ`` of the pose q against ``ref``: ½‖·‖² is V(e)/ℓ², V of (5.217)."""
-    e = frame_error(ref, q)
+def terminal_residual(e: jnp.ndarray, cfg: Config) -> jnp.ndarray:
+    """``[e_x, e_y, 2 sin(e_θ/2)/√k_y] / ℓ`` of the robot-frame error e: ½‖·‖² is V(e)/ℓ², V of (5.217)."""
     scale = cfg.error_scale[0] if cfg.scaled else 1.0
     return jnp.stack([e[0], e[1], 2.0 * jnp.sin(0.5 * e[2]) / np.sqrt(cfg.terminal_ky)]) / scale
 
@@ -222,7 +221,7 @@ def rollout(
     if envelope_res:
         parts.append(np.sqrt(cfg.envelope_weight) * jnp.concatenate(envelope_res))
     if cfg.terminal_weight > 0:
-        parts.append(np.sqrt(cfg.terminal_weight) * terminal_residual(ref[len(poses)], poses[-1], cfg))
+        parts.append(np.sqrt(cfg.terminal_weight) * terminal_residual(e, cfg))  # e: the last pose's error
     if cfg.smoothing > 0:
         parts.append(np.sqrt(cfg.smoothing) * (p - p_last))
     if cfg.anchor > 0:
