@@ -30,10 +30,10 @@ def _release_compiled_programs():
     if "cnpc._jax" not in sys.modules:
         return
     from cnpc._jax import jax
-    from cnpc.control.predictive import compiled_step
     from cnpc.robot import make_step
+    from cnpc.simulate import clear_compiled
 
-    compiled_step.cache_clear()
+    clear_compiled()
     make_step.cache_clear()
     jax.clear_caches()
     gc.collect()

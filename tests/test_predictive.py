@@ -368,7 +368,7 @@ def test_the_track_carries_the_reference_on_at_its_last_speeds():
     ref = load_scenario({"trajectory": {"kind": "circle"}, "simulation": {"samples": 40}}).reference()
     track = predictive.pad_track(ref, ROBOT, 30)
     pose = np.asarray(track.pose)
-    assert pose.shape == (70, 3)
+    assert pose.shape == (predictive.TRACK_BUCKET, 3)  # at least 30 more, rounded up to a bucket
     np.testing.assert_array_equal(pose[:40], ref.pose)
     np.testing.assert_allclose(np.hypot(pose[40:, 0], pose[40:, 1]), 1.0, atol=1e-9)  # still on the unit circle
     np.testing.assert_allclose(np.diff(pose[39:, 2]), ref.w[-1] * ref.sample_time, atol=1e-12)

@@ -52,6 +52,103 @@ def test_case_studies_meet_the_chapter_5_targets(results, kind):
     assert m["peak"]["torque_right"] <= 0.236 and m["peak"]["torque_left"] <= 0.236
 
 
+def _written_out(scenario):
+    """``scenario`` run through the written-out Python loop (`cnpc.run` takes the compiled one)."""
+    from cnpc.control.registry import build_controller, needs_identifier
+    from cnpc.identify import load_or_train
+    from cnpc.pipeline import build_plant, identifier_plant
+    from cnpc.simulate import simulate
+
+    sim = scenario.simulation
+    identifier = None
+    if needs_identifier(scenario.controller):
+        identifier = load_or_train(identifier_plant(scenario), scenario.identifier, sim.seed)
+    ctrl = build_controller(scenario.controller, scenario.robot, sim.sample_time, sim.disturbance, identifier)
+    return simulate(build_plant(scenario), ctrl, scenario.reference(), scenario.initial_pose, compiled=False)
+
+
+def _same_run(a, b, tol=1e-9):
+    for name in ("pose", "speeds", "torques"):
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=0, atol=tol, err_msg=name)
+    assert sorted(a.info) == sorted(b.info)
+    for key in a.info:
+        np.testing.assert_allclose(a.info[key], b.info[key], rtol=0, atol=tol, err_msg=key)
+
+
+@pytest.mark.parametrize("kind", TARGETS)
+def test_the_compiled_loop_gives_the_written_out_loops_run(results, kind):
+    # Issue 18: the scanned loop (controller and plant in one lax.scan) against the Python loop, to 1e-9.
+    _same_run(results[kind], _written_out(cnpc.load_scenario({"trajectory": {"kind": kind}})))
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [["controller.kind=kanayama"], ["controller.kind=pid", "robot.limit_wheel_speed=true", "simulation.samples=40"]],
+    ids=["kanayama", "pid-limited"],
+)
+def test_every_jax_controller_runs_compiled(overrides):
+    scenario = cnpc.load_scenario({"trajectory": {"kind": "circle"}}, overrides)
+    _same_run(cnpc.run(scenario), _written_out(scenario))
+
+
+def test_new_weights_rates_and_gains_reuse_the_compiled_loop():
+    """The numbers of a controller's settings travel as an argument of the compiled loop: no recompilation."""
+    from jax import monitoring
+
+    lowered = []
+
+    def listen(event, duration, **kwargs):
+        if event == "/jax/core/compile/jaxpr_to_mlir_module_duration":
+            lowered.append(event)
+
+    base = {"trajectory": {"kind": "circle"}, "simulation": {"samples": 30}}
+    monitoring.register_event_duration_secs_listener(listen)
+    try:
+        for controller in ({"kind": "neural"}, {"kind": "kanayama"}):
+            first = cnpc.run({**base, "controller": controller})
+            before = len(lowered)
+            changed = {"kind": "neural", "q": 2.0, "r": 0.5, "speed_weight": 0.3, "online_rate": 0.01}
+            if controller["kind"] == "kanayama":
+                changed = {"kind": "kanayama", "kx": 2.0, "ky": 20.0, "ktheta": 6.0}
+            second = cnpc.run({**base, "controller": changed})
+            assert len(lowered) == before, f"{controller['kind']}: {len(lowered) - before} new compilations"
+            assert np.max(np.abs(second.torques - first.torques)) > 1e-6  # the new numbers took effect
+    finally:
+        monitoring.unregister_event_duration_listener(listen)
+
+
+def test_the_compiled_loop_feeds_progress_in_chunks_and_checks_the_torques():
+    from cnpc.control.base import Compiled
+    from cnpc.robot import Disturbance, Plant, PlantError, RobotParams
+    from cnpc.simulate import CHUNK, simulate
+    from cnpc.trajectory import circle
+
+    class Broken:
+        """A JAX controller whose torques turn NaN at sample 30."""
+
+        name = "broken"
+
+        def reset(self, reference, pose):
+            return None
+
+        def compiled(self, state):
+            def step(args, carry, pose, k):
+                tau = jnp.where(k >= 30, jnp.nan, 1e-3) * jnp.ones(2)
+                return carry, tau, {"k": k.astype(float)}
+
+            return Compiled(step, (), jnp.zeros(()), dict)
+
+    from cnpc._jax import jnp
+
+    plant, ref = Plant(RobotParams(), Disturbance(), 0.5), circle(samples=60)
+    done = []
+    with pytest.raises(PlantError, match=r"torques must be finite, got \[nan, nan\] at t = 15 s"):
+        simulate(plant, Broken(), ref, ref.pose[0], progress=done.append)
+    assert done == [CHUNK, 2 * CHUNK, 60]
+    run = simulate(plant, Broken(), circle(samples=30), ref.pose[0])
+    np.testing.assert_array_equal(run.info["k"], np.arange(30))  # the last chunk's extra samples dropped
+
+
 @pytest.mark.parametrize("case", ["lemniscate", "circle", "square"])
 @pytest.mark.parametrize(("kind", "horizon"), [("neural", 1), ("pid", 1), ("pid", 5), ("inverse-dynamics", 1),
                                                ("inverse-dynamics", 5)])  # fmt: skip

@@ -1,24 +1,42 @@
-"""The closed loop, written out plainly; it fills a `cnpc.record.RunResult`.
+"""The closed loop; it fills a `cnpc.record.RunResult`.
 
 For k = 0 … K−1: the controller reads the measured pose q(k) and the reference,
 returns the torques held over [t_k, t_k+1); the plant moves to q(k+1).  Every
 signal is recorded one row per sample: row k holds the reference, the pose and
 the speeds at t_k and the torques applied from t_k on.  The loop knows nothing
 of scenario files, figures or results folders.
+
+Two forms of the same loop:
+
+* **compiled**, for a controller whose step is pure JAX (it offers
+  ``compiled``, `cnpc.control.base.Compiled`): controller and plant step
+  together inside one ``jax.lax.scan``, in chunks of `CHUNK` samples (the
+  progress callback is fed after each chunk), compiled once per configuration,
+  with no Python between samples;
+* **written out**, a Python ``for`` over `Controller.step` and `Plant.step`,
+  for every other controller (the NMPC peer's CasADi step) and when asked
+  (``compiled=False``).
+
+Both give the same trajectories (to rounding: ``tests/test_simulate.py``).  In
+the compiled loop each sample's ``step_seconds`` is its chunk's wall time over
+its samples, the compilation apart.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
 
-from cnpc.control.base import Controller
+from cnpc._jax import jax, jnp
+from cnpc.control.base import Compiled, Controller
 from cnpc.geometry import Obstacle
 from cnpc.record import RunResult
-from cnpc.robot import Plant
+from cnpc.robot import Plant, PlantError
 from cnpc.trajectory import Reference
 
 
@@ -31,6 +49,7 @@ def simulate(
     obstacles: tuple[Obstacle, ...] = (),
     scenario: dict[str, Any] | None = None,
     progress: Callable[[int], None] | None = None,
+    compiled: bool = True,
 ) -> RunResult:
     """Run the closed loop over every sample of ``reference``.
 
@@ -47,22 +66,41 @@ def simulate(
     scenario : dict, optional
         The resolved scenario as plain data, recorded with the result.
     progress : callable, optional
-        Called with the number of samples done after each sample.
+        Called with the number of samples done: after each sample, or after each chunk of the compiled loop.
+    compiled : bool
+        Run the compiled loop where the controller offers one (default); False: the written-out loop.
 
     Returns
     -------
     RunResult
     """
     K = reference.samples
-    ts = reference.sample_time
-    pose = np.empty((K, 3))
-    speeds = np.empty((K, 2))
-    torques = np.empty((K, 2))
-    step_seconds = np.empty(K)
-    info: dict[str, list[float]] = {}
-
     state = plant.initial_state(initial_pose)
     ctrl_state = controller.reset(reference, state[:3].copy())
+    offer = getattr(controller, "compiled", None) if compiled else None
+    if offer is not None:
+        pose, speeds, torques, step_seconds, info = _compiled_loop(plant, offer(ctrl_state), state, K, progress)
+    else:
+        pose, speeds, torques, step_seconds, info = _written_loop(plant, controller, ctrl_state, state, K, progress)
+    return RunResult(
+        reference=reference,
+        pose=pose,
+        speeds=speeds,
+        torques=torques,
+        step_seconds=step_seconds,
+        info=info,
+        robot=plant.robot,
+        controller=controller.name,
+        obstacles=tuple(obstacles),
+        scenario=scenario,
+    )
+
+
+def _written_loop(plant: Plant, controller: Controller, ctrl_state: Any, state: np.ndarray, K: int, progress) -> tuple:
+    """The loop as a Python ``for``: (pose, speeds, torques, step_seconds, info), one row a sample."""
+    ts = plant.sample_time
+    pose, speeds, torques, step_seconds = np.empty((K, 3)), np.empty((K, 2)), np.empty((K, 2)), np.empty(K)
+    info: dict[str, list[float]] = {}
     for k in range(K):
         pose[k], speeds[k] = state[:3], state[3:]
         start = time.perf_counter()
@@ -75,15 +113,66 @@ def simulate(
         state = plant.step(state, tau, k * ts)
         if progress is not None:
             progress(k + 1)
-    return RunResult(
-        reference=reference,
-        pose=pose,
-        speeds=speeds,
-        torques=torques,
-        step_seconds=step_seconds,
-        info={key: np.asarray(values, dtype=float) for key, values in info.items()},
-        robot=plant.robot,
-        controller=controller.name,
-        obstacles=tuple(obstacles),
-        scenario=scenario,
-    )
+    return pose, speeds, torques, step_seconds, {key: np.asarray(v, dtype=float) for key, v in info.items()}
+
+
+CHUNK = 25
+"""The compiled loop's chunk, samples: the progress callback is fed every 25 samples, and every run length
+shares one compiled program (with a track padded to a bucket, `cnpc.control.predictive.pad_track`)."""
+
+
+@lru_cache(maxsize=32)
+def _chunk_runner(plant_step: Callable, step: Callable, sample_time: float, length: int) -> Callable:
+    """``length`` samples of controller and plant as one jitted ``lax.scan`` (built once per combination)."""
+
+    def run(args: Any, carry: Any, state: jnp.ndarray, first: jnp.ndarray) -> tuple:
+        def sample(loop: tuple, k: jnp.ndarray) -> tuple:
+            ctrl, s = loop
+            ctrl, tau, info = step(args, ctrl, s[:3], k)
+            return (ctrl, plant_step(s, tau, k * sample_time)), (s, tau, info)
+
+        return jax.lax.scan(sample, (carry, state), first + jnp.arange(length))
+
+    return jax.jit(run)
+
+
+def clear_compiled() -> None:
+    """Forget every compiled loop and controller step this process built (their programs can then be freed)."""
+    from cnpc.control import kanayama, predictive
+
+    for cache in (_chunk_runner, predictive.step_function, predictive.jitted, kanayama.step_function):
+        cache.cache_clear()
+
+
+def _compiled_loop(plant: Plant, pure: Compiled, state: np.ndarray, K: int, progress) -> tuple:
+    """The loop in chunks of one compiled scan: (pose, speeds, torques, step_seconds, info), one row a sample.
+
+    The K samples go in ⌈K / CHUNK⌉ chunks of `CHUNK` (one compiled program for every K); the last chunk's
+    samples past K, at most CHUNK − 1, are run and dropped.
+
+    Raises
+    ------
+    PlantError
+        If a torque is not finite (the written-out loop's plant refuses it at that sample).
+    """
+    chunks, length = max(1, math.ceil(K / CHUNK)), CHUNK
+    runner = _chunk_runner(plant.jax_step, pure.step, plant.sample_time, length)
+    loop = (pure.carry, jnp.asarray(state, dtype=jnp.float64))
+    program = runner.lower(pure.args, *loop, jnp.asarray(0)).compile()  # compiled before the clock starts
+    rows, seconds = [], []
+    for c in range(chunks):
+        start = time.perf_counter()
+        loop, out = program(pure.args, *loop, jnp.asarray(c * length))
+        out = jax.device_get(out)
+        seconds.append(np.full(length, (time.perf_counter() - start) / length))
+        rows.append(out)
+        if progress is not None:
+            progress(min(K, (c + 1) * length))
+    states, taus, raw = jax.tree.map(lambda *a: np.concatenate(a)[:K], *rows)
+    bad = np.flatnonzero(~np.isfinite(taus).all(axis=1))
+    if bad.size:  # the check `Plant.step` makes each sample of the written-out loop, made once on the result
+        k = int(bad[0])
+        t = k * plant.sample_time
+        raise PlantError(f"torques must be finite, got [{taus[k, 0]}, {taus[k, 1]}] at t = {t:g} s")
+    info = {key: np.asarray(value, dtype=float) for key, value in pure.rows(raw).items()}
+    return states[:, :3], states[:, 3:], taus, np.concatenate(seconds)[:K], info

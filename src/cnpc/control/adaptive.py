@@ -10,6 +10,7 @@ and `step` passes through the jit-compiled pure step.
 from __future__ import annotations
 
 import math
+from functools import partial
 from typing import Any, Literal
 
 import numpy as np
@@ -18,6 +19,7 @@ from pydantic import Field
 from cnpc._jax import default_cache_dir, jax, jnp
 from cnpc.control import feedforward as ffw
 from cnpc.control import methods, predictive
+from cnpc.control.base import Compiled
 from cnpc.control.limits import SpeedLimits
 from cnpc.control.predictor import make_predictor
 from cnpc.identify.model import Identifier
@@ -402,22 +404,37 @@ class PredictiveController:
         """Torques for sample k from the measured pose q(k)."""
         new, tau, raw = state["step"](state["state"], np.asarray(pose, dtype=float), k, state["track"])
         tau, raw = jax.device_get((tau, raw))  # one transfer, not one per figure
-        return {**state, "state": new}, np.asarray(tau), self.flatten(state["cfg"], raw)
+        info = {key: float(value) for key, value in self.flatten(state["cfg"], raw).items()}
+        return {**state, "state": new}, np.asarray(tau), info
 
-    def flatten(self, cfg: predictive.Config, raw: dict) -> dict[str, float]:
-        """The step's info as flat floats: cost, predicted poses, the methodology's tuned parameters."""
+    def compiled(self, state: dict[str, Any]) -> Compiled:
+        """The step as a pure function of ``((values, track), state, pose, k)``, for the compiled loop."""
+        cfg = state["cfg"]
+        return Compiled(
+            predictive.step_function(cfg.shape()), (cfg.values(), state["track"]), state["state"],
+            partial(self.flatten, cfg),
+        )  # fmt: skip
+
+    def flatten(self, cfg: predictive.Config, raw: dict) -> dict[str, np.ndarray]:
+        """The step's info as flat arrays: cost, predicted poses, the methodology's tuned parameters.
+
+        ``raw`` is one sample's info (each figure 0-d) or the compiled loop's, stacked over samples
+        (each with a leading axis K).
+        """
         keys = ("cost", "cost_start", "steps_kept", "outside_envelope", "predicted_wheel_peak")
-        info = {key: float(raw[key]) for key in keys + ("wheel_limit", "identifier_error") if key in raw}
-        info["tau_ref_right"], info["tau_ref_left"] = float(raw["tau_ref_right"]), float(raw["tau_ref_left"])
-        predicted = np.asarray(raw["predicted"])
-        info["predicted_x"], info["predicted_y"], info["predicted_theta"] = (float(v) for v in predicted[-1])
-        p = np.asarray(raw["params"])
+        keys += ("wheel_limit", "identifier_error")
+        info = {key: np.asarray(raw[key], dtype=float) for key in keys if key in raw}
+        info["tau_ref_right"] = np.asarray(raw["tau_ref_right"], dtype=float)
+        info["tau_ref_left"] = np.asarray(raw["tau_ref_left"], dtype=float)
+        last = np.asarray(raw["predicted"], dtype=float)[..., -1, :]
+        info["predicted_x"], info["predicted_y"], info["predicted_theta"] = last[..., 0], last[..., 1], last[..., 2]
+        p = np.asarray(raw["params"], dtype=float)
         if isinstance(cfg.method, methods.Pid):
-            info.update(zip(TUNED["pid"], (float(g) for g in p[:9]), strict=True))  # the set applied
+            info.update(zip(TUNED["pid"], np.moveaxis(p[..., :9], -1, 0), strict=True))  # the set applied
         elif isinstance(cfg.method, methods.InverseDynamics):
-            p = p[:3]  # the set applied
+            p = p[..., :3]  # the set applied
             gains = np.asarray(cfg.method.gains) + p
-            info.update(zip(TUNED["inverse-dynamics"], (float(g) for g in gains), strict=True))
-            info["dk_x"], info["dk_y"], info["dk_theta"] = (float(g) for g in p)
-            info["lyapunov"] = float(methods.lyapunov(np.asarray(raw["error"]), float(gains[1])))
+            info.update(zip(TUNED["inverse-dynamics"], np.moveaxis(gains, -1, 0), strict=True))
+            info["dk_x"], info["dk_y"], info["dk_theta"] = np.moveaxis(p, -1, 0)
+            info["lyapunov"] = methods.lyapunov(np.asarray(raw["error"]), gains[..., 1])
         return info

@@ -15,13 +15,15 @@ never mutated by `step`.
 
 Not ``reset(scenario, reference)`` (docs/thesis.md, D9): the scenario's parts a
 controller needs (its settings, the robot, Ts) are given to its constructor,
-so that controllers do not depend on the scenario schema.  This module names
-no concrete controller: the kinds are listed in `cnpc.control.registry`.
+so that controllers do not depend on the scenario schema.  A controller whose step is pure JAX may also offer
+``compiled(state)`` (`Compiled`), and the loop then runs compiled.  This module
+names no concrete controller: the kinds are listed in `cnpc.control.registry`.
 """
 
 from __future__ import annotations
 
-from typing import Any, Protocol, runtime_checkable
+from collections.abc import Callable
+from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -43,6 +45,24 @@ class Controller(Protocol):
     def step(self, state: Any, pose: np.ndarray, k: int) -> tuple[Any, np.ndarray, dict[str, float]]:
         """One sample: the measured pose q(k) in, torques ``[τ_R, τ_L]`` for [t_k, t_k+1) out."""
         ...
+
+
+class Compiled(NamedTuple):
+    """A controller's step as a pure JAX function, for the compiled loop (`cnpc.simulate`).
+
+    A controller whose step is JAX offers it by a method ``compiled(state) -> Compiled``, called with the
+    state `reset` returned; the loop then runs ``step(args, carry, pose, k) -> (carry, torques, info)``
+    inside one ``jax.lax.scan`` with the plant, and ``rows`` turns the info stacked over samples (each
+    leaf with a leading axis K) into the flat arrays that `step`'s info would have given, one (K,) array
+    a key.  ``step`` must be the same object for the same configuration (jit caches on it); ``args`` are
+    what it reads and never changes (the numbers of its settings, the reference), ``carry`` its initial
+    state: both pytrees, passed as arguments, so new values do not recompile.
+    """
+
+    step: Callable[..., tuple[Any, Any, Any]]
+    args: Any
+    carry: Any
+    rows: Callable[[Any], dict[str, np.ndarray]]
 
 
 def robot_frame_error(reference_pose: np.ndarray, pose: np.ndarray) -> np.ndarray:

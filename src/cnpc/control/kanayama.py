@@ -29,12 +29,15 @@ held over a sample when the disturbance is zero.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from functools import lru_cache, partial
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field
 
-from cnpc.control.base import estimate_speeds, robot_frame_error
+from cnpc._jax import jnp
+from cnpc.control.base import Compiled, estimate_speeds, robot_frame_error, speed_estimate
+from cnpc.control.methods import frame_error
 from cnpc.robot import RobotParams, wheel_torques
 from cnpc.settings import Settings
 from cnpc.trajectory import Reference
@@ -54,10 +57,21 @@ class KanayamaSettings(Settings):
     ktheta: float = Field(8.0, gt=0, le=1e4, description="k_θ, 1/m")
 
 
+def kanayama_law(error: Any, v_r: Any, w_r: Any, gains: Any, xp: Any = np) -> Any:
+    """Kanayama's law (5.214): the wanted ``[v_c, ω_c]`` from the robot-frame error (NumPy or ``xp``).
+
+    ``gains = (k_x, k_y, k_θ)``; ``v_r, w_r`` are the reference's speeds at t_k+1 (see the module docstring).
+    """
+    kx, ky, ktheta = gains[0], gains[1], gains[2]
+    v_c = v_r * xp.cos(error[2]) + kx * error[0]
+    w_c = w_r + v_r * (ky * error[1] + ktheta * xp.sin(error[2]))
+    return xp.stack([v_c, w_c])
+
+
 def inverse_dynamics(
-    speeds: np.ndarray, target: np.ndarray, robot: RobotParams, sample_time: float
-) -> tuple[np.ndarray, bool]:
-    """Wheel torques that move body speeds ``[v, ω]`` to ``target`` in one sample.
+    speeds: np.ndarray, target: np.ndarray, robot: RobotParams, sample_time: float, xp: Any = np
+) -> tuple[np.ndarray, Any]:
+    """Wheel torques that move body speeds ``[v, ω]`` to ``target`` in one sample (NumPy or ``xp``).
 
     Parameters
     ----------
@@ -66,13 +80,15 @@ def inverse_dynamics(
     robot : RobotParams
     sample_time : float
         Ts, s.
+    xp : module
+        The array namespace (``jax.numpy`` for the compiled loop).
 
     Returns
     -------
-    torques : numpy.ndarray, shape (2,)
+    torques : array, shape (2,)
         ``[τ_R, τ_L]``, N m, each clipped to ±max_torque.
     saturated : bool
-        Whether a wheel hit the limit.
+        Whether a wheel hit the limit (a boolean array with ``xp``).
 
     Examples
     --------
@@ -81,11 +97,43 @@ def inverse_dynamics(
     >>> np.allclose(tau, 0.5 * robot.wheel_radius * robot.mass * 0.01 / 0.5)
     True
     """
-    dv = (np.asarray(target, dtype=float) - np.asarray(speeds, dtype=float)) / sample_time
-    body = np.array([robot.mass * dv[0], robot.inertia * dv[1]])
-    tau = wheel_torques(body, robot)
-    clipped = np.clip(tau, -robot.max_torque, robot.max_torque)
-    return clipped, bool(np.any(clipped != tau))
+    dv = (xp.asarray(target, dtype=float) - xp.asarray(speeds, dtype=float)) / sample_time
+    body = xp.stack([robot.mass * dv[0], robot.inertia * dv[1]])
+    tau = wheel_torques(body, robot, xp)
+    clipped = xp.clip(tau, -robot.max_torque, robot.max_torque)
+    saturated = xp.any(clipped != tau)
+    return clipped, (bool(saturated) if xp is np else saturated)
+
+
+def _info(target: Any, speeds: Any, saturated: Any) -> dict[str, Any]:
+    return {
+        "v_command": target[0],
+        "w_command": target[1],
+        "v_estimate": speeds[0],
+        "w_estimate": speeds[1],
+        "saturated": saturated,
+    }
+
+
+def pure_step(args: tuple, carry: tuple, pose: Any, k: Any, *, robot: RobotParams, sample_time: float) -> tuple:
+    """`KanayamaController.step` in JAX, for the compiled loop (`cnpc.control.base.Compiled`).
+
+    ``args = (q_r (K, 3), v_r (K,), w_r (K,), gains (3,))`` with the speeds already taken a sample ahead,
+    ``carry = (q(k−1), τ(k−1), started)``.  The heading is not wrapped in the speed estimate: θ is
+    continuous along a run.
+    """
+    ref_pose, v_ahead, w_ahead, gains = args
+    last_pose, last_tau, started = carry
+    speeds = jnp.where(started, speed_estimate(last_pose, pose, last_tau, robot, sample_time, jnp), 0.0)
+    target = kanayama_law(frame_error(ref_pose[k], pose), v_ahead[k], w_ahead[k], gains, jnp)
+    tau, saturated = inverse_dynamics(speeds, target, robot, sample_time, jnp)
+    return (pose, tau, jnp.asarray(True)), tau, _info(target, speeds, saturated.astype(jnp.float64))
+
+
+@lru_cache(maxsize=32)
+def step_function(robot: RobotParams, sample_time: float) -> Any:
+    """`pure_step` for a robot and Ts (one function object each, for jit's caches)."""
+    return partial(pure_step, robot=robot, sample_time=sample_time)
 
 
 @dataclass(frozen=True)
@@ -139,14 +187,15 @@ class KanayamaController:
 
     def command(self, reference: Reference, pose: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Kanayama's law (5.214): wanted ``[v_c, ω_c]`` at t_k+1 and the robot-frame error at sample k."""
-        s = self.settings
         e = robot_frame_error(reference.pose[k], pose)
         # The torques set the speeds reached at t_k+1, so the feedforward is the reference's then.
         ahead = reference.window(k, 1)[-1]
-        v_r, w_r = reference.v[ahead], reference.w[ahead]
-        v_c = v_r * np.cos(e[2]) + s.kx * e[0]
-        w_c = w_r + v_r * (s.ky * e[1] + s.ktheta * np.sin(e[2]))
-        return np.array([v_c, w_c]), e
+        return kanayama_law(e, reference.v[ahead], reference.w[ahead], self.gains), e
+
+    @property
+    def gains(self) -> tuple[float, float, float]:
+        """``(k_x, k_y, k_θ)``."""
+        return self.settings.kx, self.settings.ky, self.settings.ktheta
 
     def step(self, state: KanayamaState, pose: np.ndarray, k: int) -> tuple[KanayamaState, np.ndarray, dict]:
         """Torques for sample k from the measured pose q(k)."""
@@ -154,11 +203,13 @@ class KanayamaController:
         speeds = self.estimate_speeds(state, pose)
         target, _ = self.command(state.reference, pose, k)
         tau, saturated = inverse_dynamics(speeds, target, self.robot, self.sample_time)
-        info = {
-            "v_command": float(target[0]),
-            "w_command": float(target[1]),
-            "v_estimate": float(speeds[0]),
-            "w_estimate": float(speeds[1]),
-            "saturated": float(saturated),
-        }
+        info = {key: float(value) for key, value in _info(target, speeds, saturated).items()}
         return KanayamaState(state.reference, pose, tau, True), tau, info
+
+    def compiled(self, state: KanayamaState) -> Compiled:
+        """The step as `pure_step`, for the compiled loop; the gains travel as an argument."""
+        ref = state.reference
+        ahead = np.minimum(np.arange(ref.samples) + 1, ref.samples - 1)  # `Reference.window(k, 1)[-1]`
+        args = tuple(jnp.asarray(a, dtype=jnp.float64) for a in (ref.pose, ref.v[ahead], ref.w[ahead], self.gains))
+        carry = (jnp.asarray(state.last_pose), jnp.asarray(state.last_torques), jnp.asarray(state.started))
+        return Compiled(step_function(self.robot, self.sample_time), args, carry, dict)

@@ -76,7 +76,8 @@ pose vary with its torque through that one-step Jacobian.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 from functools import lru_cache, partial
 from typing import Any, NamedTuple
 
@@ -152,6 +153,48 @@ class Config:
     terminal_weight: float = 0.0  # W_T of the terminal cost (the Lyapunov function 5.217 at the horizon's end)
     terminal_ky: float = 25.0  # the k_y of that function (1/m²)
 
+    def values(self) -> Values:
+        """The numbers of this configuration that the compiled step takes as an argument (`Values`)."""
+        return Values(*(getattr(self, name) for name in Values._fields))
+
+    def shape(self) -> Config:
+        """This configuration with each of its `Values` replaced by its switch: what the compiled step depends on.
+
+        A number becomes 0 where it is 0, ∞ where it is infinite and 1 otherwise, so every static choice
+        of the step (a term present or not, the envelope finite or not) reads the same on the shape;
+        configurations that differ only in their non-zero weights, rates and scales share one compiled step.
+        """
+
+        def switch(value: Any) -> Any:
+            if isinstance(value, tuple):
+                return tuple(switch(v) for v in value)
+            return 0.0 if value == 0 else (math.inf if math.isinf(value) else 1.0)
+
+        return replace(self, **{name: switch(getattr(self, name)) for name in Values._fields})
+
+
+class Values(NamedTuple):
+    """The step's numeric settings, a pytree argument of `compiled_step`: changing one does not recompile.
+
+    The fields are `Config`'s of the same names (weights, rates, scales, the envelope); the methodologies'
+    gains and bounds and the robot's parameters stay static in ``Config.method`` and ``Config.robot``.
+    """
+
+    q: Any
+    r: Any
+    speed_weight: Any
+    smoothing: Any
+    anchor: Any
+    rate: Any
+    online_rate: Any
+    ff_online_rate: Any
+    error_scale: Any  # (3,)
+    speed_scale: Any  # (2,)
+    envelope: Any  # (2,)
+    envelope_weight: Any
+    terminal_weight: Any
+    terminal_ky: Any
+
 
 def _thesis_step(cfg: Config, pparams, s, qp, q, tp, tau):
     """One predicted step whose pose varies with ``tau`` only through the one-step Jacobian (5.81–5.86)."""
@@ -161,20 +204,23 @@ def _thesis_step(cfg: Config, pparams, s, qp, q, tp, tau):
     return sg(q_next) + jac @ (tau - sg(tau)), sg(s2)
 
 
-def terminal_residual(e: jnp.ndarray, cfg: Config) -> jnp.ndarray:
+def terminal_residual(e: jnp.ndarray, cfg: Config, values: Values | None = None) -> jnp.ndarray:
     """``[e_x, e_y, 2 sin(e_θ/2)/√k_y] / ℓ`` of the robot-frame error e: ½‖·‖² is V(e)/ℓ², V of (5.217)."""
-    scale = cfg.error_scale[0] if cfg.scaled else 1.0
-    return jnp.stack([e[0], e[1], 2.0 * jnp.sin(0.5 * e[2]) / np.sqrt(cfg.terminal_ky)]) / scale
+    num = cfg.values() if values is None else values
+    scale = num.error_scale[0] if cfg.scaled else 1.0
+    return jnp.stack([e[0], e[1], 2.0 * jnp.sin(0.5 * e[2]) / jnp.sqrt(num.terminal_ky)]) / scale
 
 
 def rollout(
-    cfg: Config, p, pparams, start, ref, v, w, tau_ff, e_prev, p_last, method: Any = None
+    cfg: Config, p, pparams, start, ref, v, w, tau_ff, e_prev, p_last, method: Any = None, values: Values | None = None
 ) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
     """The residuals of J under decision vector p, the predicted poses ``(H, 3)`` and torques ``(H, 2)``.
 
-    ``method`` is the policy (default: the methodology's own, ``cfg.method``).
+    ``method`` is the policy (default: the methodology's own, ``cfg.method``); ``values`` the numbers
+    (default ``cfg.values()``; the compiled step passes them as an argument).
     """
     method = cfg.method if method is None else method
+    num = cfg.values() if values is None else values
     s, qp, q, tp = start
     carry = e_prev
     pose_res, torque_res, speed_res, envelope_res, poses, taus = [], [], [], [], [], []
@@ -199,15 +245,15 @@ def rollout(
         else:
             q_next, s = _thesis_step(cfg, pparams, s, qp, q, tp, tau)
         e = frame_error(ref[i + 1], q_next)
-        pose_res.append(e / jnp.asarray(cfg.error_scale) if cfg.scaled else e)
+        pose_res.append(e / jnp.asarray(num.error_scale) if cfg.scaled else e)
         mean = mean_speeds(q, q_next, cfg.ts, jnp)
         if cfg.speed_weight > 0:
             dv = mean - mean_speeds(ref[i], ref[i + 1], cfg.ts, jnp)
-            speed_res.append(dv / jnp.asarray(cfg.speed_scale))
+            speed_res.append(dv / jnp.asarray(num.speed_scale))
         # Predictions beyond the data are not to be relied on (docs/thesis.md, *Envelope penalty*).
         if cfg.envelope_weight > 0 and np.isfinite(cfg.envelope[0]):
-            beyond = jnp.maximum(jnp.abs(mean) - jnp.asarray(cfg.envelope), 0.0)
-            envelope_res.append(beyond / jnp.asarray(cfg.speed_scale))
+            beyond = jnp.maximum(jnp.abs(mean) - jnp.asarray(num.envelope), 0.0)
+            envelope_res.append(beyond / jnp.asarray(num.speed_scale))
         poses.append(q_next)
         taus.append(tau)
         if cfg.limits is not None:  # the model's end speeds: the torques stay feasible whatever the predictor
@@ -215,17 +261,17 @@ def rollout(
         qp, q, tp = q, q_next, tau
         if cfg.limits is None:
             speeds = speed_estimate(qp, q, tp, cfg.robot, cfg.ts, jnp)
-    parts = [np.sqrt(cfg.q) * jnp.concatenate(pose_res), np.sqrt(cfg.r) * jnp.concatenate(torque_res)]
+    parts = [jnp.sqrt(num.q) * jnp.concatenate(pose_res), jnp.sqrt(num.r) * jnp.concatenate(torque_res)]
     if speed_res:
-        parts.append(np.sqrt(cfg.speed_weight) * jnp.concatenate(speed_res))
+        parts.append(jnp.sqrt(num.speed_weight) * jnp.concatenate(speed_res))
     if envelope_res:
-        parts.append(np.sqrt(cfg.envelope_weight) * jnp.concatenate(envelope_res))
+        parts.append(jnp.sqrt(num.envelope_weight) * jnp.concatenate(envelope_res))
     if cfg.terminal_weight > 0:
-        parts.append(np.sqrt(cfg.terminal_weight) * terminal_residual(e, cfg))  # e: the last pose's error
+        parts.append(jnp.sqrt(num.terminal_weight) * terminal_residual(e, cfg, num))  # e: the last pose's error
     if cfg.smoothing > 0:
-        parts.append(np.sqrt(cfg.smoothing) * (p - p_last))
+        parts.append(jnp.sqrt(num.smoothing) * (p - p_last))
     if cfg.anchor > 0:
-        parts.append(np.sqrt(cfg.anchor) * (p - jnp.asarray(cfg.method.initial())))
+        parts.append(jnp.sqrt(num.anchor) * (p - jnp.asarray(cfg.method.initial())))
     return jnp.concatenate(parts), jnp.stack(poses), jnp.stack(taus)
 
 
@@ -249,15 +295,18 @@ class Problem(NamedTuple):
     seen_error: Any = None  # with on-line learning, ‖q_m(k) − q(k)‖ (x, y; m) of the prediction before the update
 
 
-def problem(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track: Track) -> Problem:
+def problem(
+    cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track: Track, values: Values | None = None
+) -> Problem:
     """Steps 1–2 of the module docstring and the cost of step 3: adapt, then pose sample k's problem."""
+    num = cfg.values() if values is None else values
     started = k > 0
     H = cfg.horizon + cfg.coast
     pparams, seen_error = state.pparams, None
     if cfg.online_rate > 0:  # static: with adaptation off the compiled step computes no update at all
         learned, seen = cfg.predictor.learn(
             state.pparams, state.recurrent, state.q_prev2, state.q_prev, state.tau_prev2, state.tau_prev, pose,
-            cfg.online_rate,
+            num.online_rate,
         )  # fmt: skip
         pparams = _where(started, learned, state.pparams)
         seen_error = jnp.where(started, jnp.linalg.norm(seen[:2] - pose[:2]), 0.0)
@@ -274,7 +323,7 @@ def problem(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track:
     e_prev = jnp.where(started, state.e_prev, frame_error(ref[0], pose))
 
     def roll(p):
-        return rollout(cfg, p, pparams, start, ref, v, w, tau_ff, e_prev, state.p)
+        return rollout(cfg, p, pparams, start, ref, v, w, tau_ff, e_prev, state.p, values=num)
 
     lower, upper = cfg.method.bounds(tau_ff, state.p)
     fallback = None
@@ -284,7 +333,7 @@ def problem(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track:
             fallback = jnp.asarray(cfg.method.initial())
         else:
             p_law = jnp.zeros(law.size())
-            _, _, law_taus = rollout(cfg, p_law, pparams, start, ref, v, w, tau_ff, e_prev, state.p, law)
+            _, _, law_taus = rollout(cfg, p_law, pparams, start, ref, v, w, tau_ff, e_prev, state.p, law, num)
             speeds = speed_estimate(q_prev, pose, state.tau_prev, cfg.robot, cfg.ts, jnp)
             fallback = cfg.limits.fractions(speeds, law_taus[: cfg.horizon]).ravel()
     return Problem(
@@ -292,7 +341,9 @@ def problem(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track:
     )
 
 
-def step(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track: Track) -> tuple[State, jnp.ndarray, dict]:
+def step(
+    cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track: Track, values: Values | None = None
+) -> tuple[State, jnp.ndarray, dict]:
     """One sample of a predictive controller: pure, jit-compilable and vmap-able (see the module docstring).
 
     Parameters
@@ -306,13 +357,16 @@ def step(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track: Tr
         The sample.
     track : Track
         The padded reference.
+    values : Values, optional
+        The numbers of ``cfg`` (default ``cfg.values()``); `compiled_step` passes them as an argument.
 
     Returns
     -------
     state, torques (2,), info
         ``info`` holds JAX scalars and small arrays: cost, predicted poses, gains.
     """
-    prob = problem(cfg, state, pose, k, track)
+    num = cfg.values() if values is None else values
+    prob = problem(cfg, state, pose, k, track, num)
     p0 = state.p
     if prob.fallback is not None:  # start from whichever warm start predicts the lower cost
         r_warm, r_law = prob.residual(jnp.clip(p0, prob.lower, prob.upper)), prob.residual(prob.fallback)
@@ -320,7 +374,7 @@ def step(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track: Tr
     if cfg.optimiser == "lm":
         sol = levenberg_marquardt(prob.residual, p0, prob.lower, prob.upper, cfg.iterations)
     else:
-        sol = gradient_steps(prob.residual, p0, prob.lower, prob.upper, cfg.iterations, cfg.rate)
+        sol = gradient_steps(prob.residual, p0, prob.lower, prob.upper, cfg.iterations, num.rate)
     _, poses, taus = prob.rollout(sol.p)
     tau = taus[0]
     ref, tau_ff = prob.ref, prob.tau_ff
@@ -330,13 +384,13 @@ def step(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track: Tr
             state.q_prev2, state.q_prev, state.tau_prev2, state.tau_prev, track.pose[jnp.maximum(k - 1, 0)], ref[0],
             state.ff_prev2, state.ff_prev,
         )  # fmt: skip
-        learned = ffw.thesis_update(cfg.predictor, prob.pparams, state.recurrent, ff, history, pose, cfg.ff_online_rate)
+        learned = ffw.thesis_update(cfg.predictor, prob.pparams, state.recurrent, ff, history, pose, num.ff_online_rate)
         ff = _where(k > 0, learned, ff)
     elif cfg.ff_online_rate > 0:
         window = (track.pose[jnp.maximum(k - 1, 0)], ref[0], ref[1], state.ff_prev, track.tau_id[k], track.weight[k])
         ff = ffw.online_update(
-            cfg.predictor, prob.pparams, prob.recurrent, state.ff, window, jnp.asarray(cfg.error_scale), cfg.robot,
-            cfg.ts, cfg.ff_online_rate,
+            cfg.predictor, prob.pparams, prob.recurrent, state.ff, window, jnp.asarray(num.error_scale), cfg.robot,
+            cfg.ts, num.ff_online_rate,
         )  # fmt: skip
     e_now = frame_error(ref[0], pose)
     new = State(
@@ -355,7 +409,7 @@ def step(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track: Tr
         "predicted": poses[: cfg.horizon],
         "params": sol.p,
         "error": e_now,
-        "outside_envelope": jnp.any(jnp.abs(speeds) > jnp.asarray(cfg.envelope)).astype(jnp.float64),
+        "outside_envelope": jnp.any(jnp.abs(speeds) > jnp.asarray(num.envelope)).astype(jnp.float64),
         "predicted_wheel_peak": jnp.max(jnp.abs(wheel_speeds(ends, cfg.robot.wheel_base, jnp))),
     }
     if cfg.limits is not None:
@@ -365,14 +419,48 @@ def step(cfg: Config, state: State, pose: jnp.ndarray, k: jnp.ndarray, track: Tr
     return new, tau, info
 
 
+def pure_step(args: tuple[Values, Track], state: State, pose: jnp.ndarray, k: jnp.ndarray, *, cfg: Config) -> tuple:
+    """`step` as the compiled loop calls it (`cnpc.control.base.Compiled`): ``args = (values, track)``."""
+    values, track = args
+    return step(cfg, state, pose, k, track, values)
+
+
 @lru_cache(maxsize=32)
+def step_function(shape: Config) -> Any:
+    """`pure_step` for a `Config.shape` (one function object per shape, for jit's caches)."""
+    return partial(pure_step, cfg=shape)
+
+
+@lru_cache(maxsize=32)
+def jitted(shape: Config) -> Any:
+    """`step_function` of ``shape`` jit-compiled (the written-out loop's step; see `compiled_step`)."""
+    return jax.jit(step_function(shape))
+
+
 def compiled_step(cfg: Config) -> Any:
-    """`step` jit-compiled for ``cfg`` (built once per distinct configuration)."""
-    return jax.jit(partial(step, cfg))
+    """`step` jit-compiled for ``cfg``: ``(state, pose, k, track) -> (state, torques, info)``.
+
+    Compiled once per `Config.shape`; ``cfg``'s numbers travel as an argument, so a sweep over a weight,
+    a rate or a scale reuses the compiled step.
+    """
+    run, values = jitted(cfg.shape()), cfg.values()
+
+    def compiled(state: State, pose: Any, k: Any, track: Track) -> tuple:
+        return run((values, track), state, pose, k)
+
+    return compiled
+
+
+TRACK_BUCKET = 256
+"""A padded track's length is a multiple of this: references of similar lengths share one compiled step."""
 
 
 def pad_track(reference: Any, robot: Any, extra: int) -> Track:
-    """The reference carried on for ``extra`` samples at its last speeds, so the last horizons see a path.
+    """The reference carried on for at least ``extra`` samples at its last speeds, so the last horizons see a path.
+
+    The padded length is rounded up to a multiple of `TRACK_BUCKET`: the track's shape is part of what the
+    step is compiled for, and the samples past the end are never read by a run of the reference's length
+    (a compiled loop's last chunk reads them and drops what it computes).
 
     Beyond its end the reference's pose continues along the arc of its last ``(v, ω)``: θ += ω Ts and
     p += v Ts sinc(ω Ts / 2) [cos, sin](θ + ω Ts / 2), the exact chord; its speeds carry on too.  Holding
@@ -380,6 +468,7 @@ def pad_track(reference: Any, robot: Any, extra: int) -> Track:
     comparators use) asked for two things at once, and the neural methodology's speed rang over the last
     2 s of every run.
     """
+    extra = -(-(reference.samples + extra) // TRACK_BUCKET) * TRACK_BUCKET - reference.samples
     ts, v, w = reference.sample_time, float(reference.v[-1]), float(reference.w[-1])
     poses = [np.asarray(reference.pose[-1], dtype=float)]
     for _ in range(extra):
