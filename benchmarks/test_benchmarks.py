@@ -14,7 +14,9 @@ one predictive step at N = 5 with on-line adaptation ≤ 1 ms median, its
 compilation apart (``test_predictive_compile``), and ``cnpc run`` of the
 default scenario with a cached identifier ≤ 5 s.  Issue 16: the step under the
 servos' wheel-speed limit (``test_controller_step[...-limited]``) beside the
-free one, in the same run, for the constraint's cost as a ratio.
+free one, in the same run, for the constraint's cost as a ratio.  Issue 18:
+``test_closed_loop`` times a whole 100-sample loop, compiled (one ``lax.scan``)
+and written out (Python), in the same run.
 """
 
 from __future__ import annotations
@@ -94,6 +96,34 @@ def test_controller_step(benchmark, kind, limited):
     benchmark(ctrl.step, state, run.pose[10], 10)
 
 
+@pytest.mark.parametrize("loop", ["compiled", "written"])
+@pytest.mark.parametrize("kind", ["kanayama", "neural", "neural-limited"])
+def test_closed_loop(benchmark, kind, loop):
+    """The 100-sample lemniscate's closed loop, compiled (one lax.scan) or written out (Python), same run.
+
+    Issue 18: the median over 100 gives the step inside the loop, plant included (``≤ 0.25 ms`` the goal);
+    the ratio of the two loops is what compiling it gains.  Compilation apart (the warm-up round).
+    """
+    from cnpc.control.registry import build_controller
+    from cnpc.pipeline import build_plant
+    from cnpc.simulate import simulate
+
+    controller, limited = kind.removesuffix("-limited"), kind.endswith("-limited")
+    scenario = cnpc.load_scenario(
+        "examples/lemniscate.toml", [f"controller.kind={controller}", f"robot.limit_wheel_speed={str(limited).lower()}"]
+    )
+    ident = _identifier(scenario) if controller != "kanayama" else None
+    ctrl = build_controller(scenario.controller, scenario.robot, 0.5, scenario.simulation.disturbance, ident)
+    ref, plant = scenario.reference(), build_plant(scenario)
+
+    def run():
+        return simulate(plant, ctrl, ref, scenario.initial_pose, compiled=loop == "compiled")
+
+    run()  # warm-up: compile
+    result = benchmark(run)
+    assert result.pose.shape == (100, 3)
+
+
 def test_predictive_compile(benchmark):
     """The one-time compilation of the neural methodology's step (N = 5), apart from the step itself."""
     from functools import partial
@@ -108,7 +138,7 @@ def test_predictive_compile(benchmark):
     args = (st["state"], jnp.asarray(scenario.initial_pose), jnp.asarray(0), st["track"])
 
     def compile_once():
-        jax.jit(partial(predictive.step, st["cfg"])).lower(*args).compile()
+        jax.jit(partial(predictive.step, st["cfg"])).lower(*args).compile()  # the numbers as constants
 
     benchmark.pedantic(compile_once, rounds=3, iterations=1)
 

@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from cnpc import programs
 from cnpc._jax import jax, jnp
 from cnpc.control.base import Compiled, Controller
 from cnpc.geometry import Obstacle
@@ -156,9 +157,12 @@ def _compiled_loop(plant: Plant, pure: Compiled, state: np.ndarray, K: int, prog
         If a torque is not finite (the written-out loop's plant refuses it at that sample).
     """
     chunks, length = max(1, math.ceil(K / CHUNK)), CHUNK
-    runner = _chunk_runner(plant.jax_step, pure.step, plant.sample_time, length)
     loop = (pure.carry, jnp.asarray(state, dtype=jnp.float64))
-    program = runner.lower(pure.args, *loop, jnp.asarray(0)).compile()  # compiled before the clock starts
+    program = programs.compiled(  # compiled (or loaded) before the clock starts
+        f"loop {length} | {plant!r} | {programs.describe(pure.step)}",
+        lambda: _chunk_runner(plant.jax_step, pure.step, plant.sample_time, length),
+        (pure.args, *loop, jnp.asarray(0)),
+    )
     rows, seconds = [], []
     for c in range(chunks):
         start = time.perf_counter()

@@ -1,0 +1,125 @@
+"""Compiled loops kept across processes: JAX's exported programs on disk, so a new run skips tracing.
+
+JAX keeps compiled executables on disk (the persistent compilation cache,
+`cnpc._jax`), but a new process must still trace and lower the Python step
+before it can look one up: 5.7 s of the default run's 7.6 s, measured here,
+against 0.3 s for the 100 samples themselves.  `jax.export` serialises the
+lowered program (StableHLO, with the structure of its arguments and results);
+a later process deserialises it in milliseconds and compiles it, which the
+persistent cache answers.  Every process runs the exported program, the first
+included, so all of them run the same one (the same figures, bit for bit).
+
+An entry's key is a digest of cnpc's own source files, JAX's version, the
+program's description (what it was built for: the functions' qualified names
+and the reprs of their settings) and the structure, shapes and dtypes of its
+arguments.  A description that holds a memory address cannot name a program
+across processes, and such a program is traced as before.  A damaged or
+unreadable entry is derived data: built again and replaced.  With
+``CNPC_JAX_CACHE=0`` nothing is kept on disk.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from collections.abc import Callable
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+from cnpc._jax import default_cache_dir, jax
+from cnpc.pending import pending
+
+FOLDER = "programs"
+"""Where the exported programs go, beside the identifiers (`cnpc._jax.default_cache_dir`)."""
+
+
+@lru_cache(maxsize=1)
+def _source_digest() -> str:
+    """A digest of every Python file of the package: a change to any of them names new programs."""
+    root = Path(__file__).parent
+    h = hashlib.sha256(jax.__version__.encode())
+    for path in sorted(root.rglob("*.py")):
+        h.update(str(path.relative_to(root)).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def describe(function: Any) -> str:
+    """A process-independent description of a (partial of a) function: its qualified name and its keywords."""
+    keywords = getattr(function, "keywords", {})
+    function = getattr(function, "func", function)
+    return f"{function.__module__}.{function.__qualname__}({keywords!r})"
+
+
+def _register(tree: Any, seen: set[type] = set()) -> None:  # noqa: B006 (a registry for the process)
+    """Make every named tuple in ``tree`` serialisable by `jax.export` (once per type)."""
+    from jax import export
+
+    if isinstance(tree, tuple) and hasattr(tree, "_fields") and type(tree) not in seen:
+        kind = type(tree)
+        export.register_namedtuple_serialization(kind, serialized_name=f"{kind.__module__}.{kind.__qualname__}")
+        seen.add(kind)
+    if isinstance(tree, (tuple, list)):
+        for item in tree:
+            _register(item, seen)
+    elif isinstance(tree, dict):
+        for item in tree.values():
+            _register(item, seen)
+
+
+def _key(description: str, args: tuple) -> str:
+    leaves, structure = jax.tree.flatten(args)
+    shapes = [(tuple(jax.numpy.shape(a)), str(jax.numpy.result_type(a))) for a in leaves]
+    text = f"{_source_digest()}|{description}|{structure}|{shapes}"
+    return hashlib.sha256(text.encode()).hexdigest()[:32]
+
+
+def compiled(description: str, build: Callable[[], Any], args: tuple, folder: Path | None = None) -> Any:
+    """``build()`` (a jitted function) compiled for ``args``, through an exported program kept on disk.
+
+    Parameters
+    ----------
+    description : str
+        What the program was built for, the same in every process for the same program (see `describe`).
+    build : callable
+        Returns the jitted function; called only when no entry can be read.
+    args : tuple
+        Example arguments (their structure, shapes and dtypes are compiled for).
+    folder : Path, optional
+        Default: ``FOLDER`` in the cache folder.
+
+    Returns
+    -------
+    The compiled program: call it with arguments like ``args``.
+    """
+    if os.environ.get("CNPC_JAX_CACHE", "1") == "0" or " at 0x" in description:
+        return build().lower(*args).compile()
+    from jax import export
+
+    _register(args)
+    path = (folder or default_cache_dir() / FOLDER) / f"{_key(description, args)}.jaxexport"
+    program = None
+    try:
+        program = export.deserialize(bytearray(path.read_bytes()))
+    except Exception:  # absent, damaged or from another format: derived data, built again
+        program = None
+    if program is None:
+        program = export.export(build())(*args)
+        _write(path, program.serialize())
+    return jax.jit(program.call).lower(*args).compile()
+
+
+def _write(path: Path, data: bytes) -> None:
+    """Write ``data`` whole beside ``path`` and move it into place; a cache that cannot be written costs only time."""
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with pending(lambda: tmp.unlink(missing_ok=True)):
+            try:
+                tmp.write_bytes(data)
+                tmp.replace(path)
+            finally:
+                tmp.unlink(missing_ok=True)
+    except OSError:
+        pass

@@ -1,0 +1,68 @@
+"""Exported programs kept across processes (`cnpc.programs`): the same results, rebuilt when damaged."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import pytest
+
+import cnpc
+from cnpc import programs
+from cnpc._jax import jax, jnp
+
+
+class Pair(NamedTuple):
+    a: jnp.ndarray
+    b: jnp.ndarray
+
+
+@pytest.fixture
+def on_disk(monkeypatch):
+    monkeypatch.setenv("CNPC_JAX_CACHE", "1")  # the suite keeps programs in memory (conftest)
+
+
+def _build(calls):
+    def build():
+        calls.append(1)
+        return jax.jit(lambda p, x: (Pair(p.b, p.a * x), {"sum": p.a.sum() + x}))
+
+    return build
+
+
+def test_an_entry_is_written_once_read_back_and_rebuilt_when_damaged(on_disk, tmp_path):
+    args = (Pair(jnp.arange(3.0), jnp.ones(2)), jnp.asarray(2.0))
+    calls = []
+    first = programs.compiled("pair v1", _build(calls), args, tmp_path)(*args)
+    (entry,) = tmp_path.iterdir()
+    again = programs.compiled("pair v1", _build(calls), args, tmp_path)(*args)
+    assert calls == [1]  # the second process's work: read back, nothing traced
+    for x, y in zip(jax.tree.leaves(first), jax.tree.leaves(again), strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert isinstance(again[0], Pair) and set(again[1]) == {"sum"}
+    np.testing.assert_array_equal(again[0].b, [0.0, 2.0, 4.0])
+
+    entry.write_bytes(b"damaged")
+    programs.compiled("pair v1", _build(calls), args, tmp_path)(*args)
+    assert calls == [1, 1] and entry.read_bytes() != b"damaged"  # derived data: built again, replaced
+    programs.compiled("pair v2", _build(calls), args, tmp_path)  # another description, another entry
+    programs.compiled("pair v1", _build(calls), (Pair(jnp.arange(4.0), jnp.ones(2)), jnp.asarray(2.0)), tmp_path)
+    assert len(calls) == 4 and len(list(tmp_path.iterdir())) == 3  # and other shapes too
+
+
+def test_what_cannot_be_named_across_processes_is_not_kept(on_disk, tmp_path):
+    args = (Pair(jnp.arange(3.0), jnp.ones(2)), jnp.asarray(2.0))
+    programs.compiled(f"built for {object()!r}", _build([]), args, tmp_path)  # "<object object at 0x…>"
+    assert not list(tmp_path.iterdir())
+    assert programs.describe(programs.describe).endswith("programs.describe({})")
+
+
+def test_a_run_through_the_exported_loop_is_the_written_out_run(on_disk, monkeypatch, tmp_path):
+    from test_simulate import _same_run, _written_out
+
+    monkeypatch.setattr(programs, "default_cache_dir", lambda: tmp_path)
+    scenario = cnpc.load_scenario({"trajectory": {"kind": "circle"}, "simulation": {"samples": 30}})
+    first, second = cnpc.run(scenario), cnpc.run(scenario)  # the second reads the exported loop back
+    assert len(list((tmp_path / programs.FOLDER).iterdir())) == 1
+    _same_run(first, second, 0.0)
+    _same_run(first, _written_out(scenario))
