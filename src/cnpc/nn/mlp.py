@@ -21,7 +21,7 @@ from typing import NamedTuple
 import numpy as np
 
 from cnpc._jax import jax, jnp
-from cnpc.nn.elman import BIAS, bipolar_sigmoid
+from cnpc.nn.elman import BIAS, bipolar_sigmoid, matvec
 
 
 class MlpParams(NamedTuple):
@@ -54,5 +54,5 @@ def mlp(params: MlpParams, inputs: jnp.ndarray) -> jnp.ndarray:
     >>> mlp(p, jnp.zeros(8)).tolist()
     [-1.0, -1.0]
     """
-    hidden = bipolar_sigmoid(params.V @ inputs + BIAS * params.Vb)
-    return params.W @ hidden + BIAS * params.Wb
+    hidden = bipolar_sigmoid(matvec(params.V, inputs) + BIAS * params.Vb)
+    return matvec(params.W, hidden) + BIAS * params.Wb
