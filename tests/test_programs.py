@@ -35,6 +35,8 @@ def test_an_entry_is_written_once_read_back_and_rebuilt_when_damaged(on_disk, tm
     calls = []
     first = programs.compiled("pair v1", _build(calls), args, tmp_path)(*args)
     (entry,) = tmp_path.iterdir()
+    assert programs.compiled("pair v1", _build(calls), args, tmp_path) is programs.compiled("pair v1", None, args)
+    programs.forget()  # as a new process
     again = programs.compiled("pair v1", _build(calls), args, tmp_path)(*args)
     assert calls == [1]  # the second process's work: read back, nothing traced
     for x, y in zip(jax.tree.leaves(first), jax.tree.leaves(again), strict=True):
@@ -43,6 +45,7 @@ def test_an_entry_is_written_once_read_back_and_rebuilt_when_damaged(on_disk, tm
     np.testing.assert_array_equal(again[0].b, [0.0, 2.0, 4.0])
 
     entry.write_bytes(b"damaged")
+    programs.forget()
     programs.compiled("pair v1", _build(calls), args, tmp_path)(*args)
     assert calls == [1, 1] and entry.read_bytes() != b"damaged"  # derived data: built again, replaced
     programs.compiled("pair v2", _build(calls), args, tmp_path)  # another description, another entry
@@ -62,7 +65,9 @@ def test_a_run_through_the_exported_loop_is_the_written_out_run(on_disk, monkeyp
 
     monkeypatch.setattr(programs, "default_cache_dir", lambda: tmp_path)
     scenario = cnpc.load_scenario({"trajectory": {"kind": "circle"}, "simulation": {"samples": 30}})
-    first, second = cnpc.run(scenario), cnpc.run(scenario)  # the second reads the exported loop back
+    first = cnpc.run(scenario)
+    programs.forget()  # as a new process
+    second = cnpc.run(scenario)  # reads the exported loop back
     assert len(list((tmp_path / programs.FOLDER).iterdir())) == 1
     _same_run(first, second, 0.0)
     _same_run(first, _written_out(scenario))

@@ -7,7 +7,8 @@ against 0.3 s for the 100 samples themselves.  `jax.export` serialises the
 lowered program (StableHLO, with the structure of its arguments and results);
 a later process deserialises it in milliseconds and compiles it, which the
 persistent cache answers.  Every process runs the exported program, the first
-included, so all of them run the same one (the same figures, bit for bit).
+included, so all of them run the same one (the same figures, bit for bit), and
+keeps the last `MEMORY` it loaded, so its next runs of one cost nothing.
 
 An entry's key is a digest of cnpc's own source files, JAX's version, the
 program's description (what it was built for: the functions' qualified names
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+from collections import OrderedDict
 from collections.abc import Callable
 from functools import lru_cache
 from pathlib import Path
@@ -32,6 +34,9 @@ from cnpc.pending import pending
 
 FOLDER = "programs"
 """Where the exported programs go, beside the identifiers (`cnpc._jax.default_cache_dir`)."""
+MEMORY = 32
+"""Programs a process keeps loaded (the least recently used go first)."""
+_LOADED: OrderedDict[str, Any] = OrderedDict()
 
 
 @lru_cache(maxsize=1)
@@ -98,7 +103,11 @@ def compiled(description: str, build: Callable[[], Any], args: tuple, folder: Pa
     from jax import export
 
     _register(args)
-    path = (folder or default_cache_dir() / FOLDER) / f"{_key(description, args)}.jaxexport"
+    key = _key(description, args)
+    if key in _LOADED:  # this process has it already: a sweep or a pool worker's next run
+        _LOADED.move_to_end(key)
+        return _LOADED[key]
+    path = (folder or default_cache_dir() / FOLDER) / f"{key}.jaxexport"
     program = None
     try:
         program = export.deserialize(bytearray(path.read_bytes()))
@@ -107,7 +116,16 @@ def compiled(description: str, build: Callable[[], Any], args: tuple, folder: Pa
     if program is None:
         program = export.export(build())(*args)
         _write(path, program.serialize())
-    return jax.jit(program.call).lower(*args).compile()
+    executable = jax.jit(program.call).lower(*args).compile()
+    _LOADED[key] = executable
+    while len(_LOADED) > MEMORY:
+        _LOADED.popitem(last=False)
+    return executable
+
+
+def forget() -> None:
+    """Drop the programs this process loaded (`cnpc.simulate.clear_compiled`)."""
+    _LOADED.clear()
 
 
 def _write(path: Path, data: bytes) -> None:

@@ -143,6 +143,7 @@ def clear_compiled() -> None:
 
     for cache in (_chunk_runner, predictive.step_function, predictive.jitted, kanayama.step_function):
         cache.cache_clear()
+    programs.forget()
 
 
 def _compiled_loop(plant: Plant, pure: Compiled, state: np.ndarray, K: int, progress) -> tuple:
