@@ -18,7 +18,7 @@ import pytest
 PACKAGE = Path(__file__).parents[1] / "src" / "cnpc"
 
 LAYERS = [
-    {"errors", "settings", "_jax", "pending"},
+    {"errors", "settings", "_jax", "pending", "programs"},
     {"geometry", "robot", "trajectory", "nn"},
     {"control", "identify", "cognition"},
     {"record", "simulate", "metrics"},
