@@ -53,7 +53,8 @@ def soak(kind: str, samples: int, window: int = WINDOW) -> dict[str, float | boo
     marks: dict[str, float] = {}
 
     def progress(done: int) -> None:
-        if done == window:
+        # The compiled loop reports after each chunk, so the first report at or past the window marks it.
+        if done >= window and "rss_first" not in marks:
             marks["rss_first"] = rss_mb()
 
     start = time.perf_counter()
