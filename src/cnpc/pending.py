@@ -1,8 +1,9 @@
 """What a process must undo if it is stopped now: the temporary files and folders it is writing.
 
 Every writer of cnpc writes whole files beside their targets and moves them
-into place (`cnpc.folders.write_atomically`, `cnpc.identify.model.save_npz`,
-the Boe-Bot export).  While it does, it registers how to undo that with
+into place (`cnpc.folders.write_atomically` for folders, `write_whole` for
+single files: `cnpc.identify.model.save_npz`, `cnpc.programs`; the Boe-Bot
+export).  While it does, it registers how to undo that with
 `pending`; the ``cnpc`` command's signal handler calls `abandon` and leaves
 at once (`cnpc.cli.Interrupts`).  Raising an exception from the handler
 instead unwound the stack through whatever native code was running, and an
@@ -13,8 +14,11 @@ JAX's imports) aborted the interpreter (status −6) instead of cleaning up.
 from __future__ import annotations
 
 import itertools
+import os
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager, suppress
+from pathlib import Path
+from typing import BinaryIO
 
 _UNDO: dict[int, Callable[[], None]] = {}
 _KEYS = itertools.count()
@@ -29,6 +33,25 @@ def pending(undo: Callable[[], None]) -> Iterator[None]:
         yield
     finally:
         _UNDO.pop(key, None)
+
+
+def write_whole(path: str | Path, write: Callable[[BinaryIO], None]) -> Path:
+    """``write(file)`` into a file beside ``path``, then moved into place: never half a file there.
+
+    The temporary file, ``.NAME.tmp-PID``, is registered with `pending` while it exists and removed on
+    any failure; the parent folder is made if needed.  Errors (`OSError`) reach the caller.
+    """
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = target.with_name(f".{target.name}.tmp-{os.getpid()}")
+    with pending(lambda: tmp.unlink(missing_ok=True)):
+        try:
+            with tmp.open("wb") as fh:
+                write(fh)
+            tmp.replace(target)
+        finally:
+            tmp.unlink(missing_ok=True)
+    return target
 
 
 def abandon() -> None:

@@ -25,12 +25,13 @@ import hashlib
 import os
 from collections import OrderedDict
 from collections.abc import Callable
+from contextlib import suppress
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
 from cnpc._jax import default_cache_dir, jax
-from cnpc.pending import pending
+from cnpc.pending import write_whole
 
 FOLDER = "programs"
 """Where the exported programs go, beside the identifiers (`cnpc._jax.default_cache_dir`)."""
@@ -129,15 +130,6 @@ def forget() -> None:
 
 
 def _write(path: Path, data: bytes) -> None:
-    """Write ``data`` whole beside ``path`` and move it into place; a cache that cannot be written costs only time."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with pending(lambda: tmp.unlink(missing_ok=True)):
-            try:
-                tmp.write_bytes(data)
-                tmp.replace(path)
-            finally:
-                tmp.unlink(missing_ok=True)
-    except OSError:
-        pass
+    """``data`` to ``path`` whole (`cnpc.pending.write_whole`); a cache that cannot be written costs only time."""
+    with suppress(OSError):
+        write_whole(path, lambda fh: fh.write(data))

@@ -10,7 +10,6 @@ foreign file is refused with one line naming the file and the problem.
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -25,7 +24,7 @@ from cnpc.identify.patterns import Patterns
 from cnpc.identify.settings import IdentifierSettings
 from cnpc.nn import posture
 from cnpc.nn.elman import ElmanParams, ElmanState, init_params, zero_state
-from cnpc.pending import pending
+from cnpc.pending import write_whole
 from cnpc.robot import RobotParams
 from cnpc.settings import Settings, first_problem, shape_problem
 
@@ -34,17 +33,7 @@ FILE_VERSION = 1
 
 def save_npz(path: str | Path, **arrays: np.ndarray) -> Path:
     """``np.savez`` to ``path``, written whole beside it and then moved into place (never half a file)."""
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = target.with_name(f".{target.name}.tmp-{os.getpid()}")
-    with pending(lambda: tmp.unlink(missing_ok=True)):
-        try:
-            with tmp.open("wb") as fh:
-                np.savez(fh, **arrays)
-            tmp.replace(target)
-        finally:
-            tmp.unlink(missing_ok=True)
-    return target
+    return write_whole(path, lambda fh: np.savez(fh, **arrays))
 
 
 class IdentifierError(CnpcError, ValueError):
