@@ -58,20 +58,24 @@ def describe(function: Any) -> str:
     return f"{function.__module__}.{function.__qualname__}({keywords!r})"
 
 
-def _register(tree: Any, seen: set[type] = set()) -> None:  # noqa: B006 (a registry for the process)
+_REGISTERED: set[type] = set()
+"""The named tuples this process has made serialisable (`jax.export` refuses a second registration)."""
+
+
+def _register(tree: Any) -> None:
     """Make every named tuple in ``tree`` serialisable by `jax.export` (once per type)."""
     from jax import export
 
-    if isinstance(tree, tuple) and hasattr(tree, "_fields") and type(tree) not in seen:
-        kind = type(tree)
+    kind = type(tree)
+    if isinstance(tree, tuple) and hasattr(tree, "_fields") and kind not in _REGISTERED:
         export.register_namedtuple_serialization(kind, serialized_name=f"{kind.__module__}.{kind.__qualname__}")
-        seen.add(kind)
+        _REGISTERED.add(kind)
     if isinstance(tree, (tuple, list)):
         for item in tree:
-            _register(item, seen)
+            _register(item)
     elif isinstance(tree, dict):
         for item in tree.values():
-            _register(item, seen)
+            _register(item)
 
 
 def _key(description: str, args: tuple) -> str:
@@ -103,13 +107,12 @@ def compiled(description: str, build: Callable[[], Any], args: tuple, folder: Pa
         return build().lower(*args).compile()
     from jax import export
 
-    _register(args)
     key = _key(description, args)
     if key in _LOADED:  # this process has it already: a sweep or a pool worker's next run
         _LOADED.move_to_end(key)
         return _LOADED[key]
+    _register(args)
     path = (folder or default_cache_dir() / FOLDER) / f"{key}.jaxexport"
-    program = None
     try:
         program = export.deserialize(bytearray(path.read_bytes()))
     except Exception:  # absent, damaged or from another format: derived data, built again
