@@ -459,8 +459,8 @@ def pad_track(reference: Any, robot: Any, extra: int) -> Track:
     """The reference carried on for at least ``extra`` samples at its last speeds, so the last horizons see a path.
 
     The padded length is rounded up to a multiple of `TRACK_BUCKET`: the track's shape is part of what the
-    step is compiled for, and the samples past the end are never read by a run of the reference's length
-    (a compiled loop's last chunk reads them and drops what it computes).
+    step is compiled for.  The samples beyond the ``extra`` asked for are read only by the samples a
+    compiled loop's last chunk runs past the reference's end, whose results it drops.
 
     Beyond its end the reference's pose continues along the arc of its last ``(v, ω)``: θ += ω Ts and
     p += v Ts sinc(ω Ts / 2) [cos, sin](θ + ω Ts / 2), the exact chord; its speeds carry on too.  Holding
