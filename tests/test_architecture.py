@@ -22,9 +22,9 @@ LAYERS = [
     {"geometry", "robot", "trajectory", "nn"},
     {"control", "identify", "cognition"},
     {"record", "simulate", "metrics"},
-    {"folders", "plots", "output", "hardware", "tables"},
+    {"folders", "plots", "output", "hardware", "tables", "columns"},
     {"scenario"},
-    {"pipeline", "experiments", "reproduce"},
+    {"pipeline", "experiments", "reproduce", "batch"},
     {"cli", "__init__", "__main__"},
 ]
 ALLOWED_UPWARD = {("record", "plots"), ("record", "output")}
@@ -78,7 +78,8 @@ def test_the_named_arrows_are_gone():
     assert not _imports(modules["control.base"]) & {"control.kanayama", "control.registry"}
     assert not _imports(modules["simulate"]) & {"plots", "output", "scenario", "folders"}
     importers = [m for m, p in modules.items() if "scenario" in _imports(p)]
-    assert "pipeline" in importers and set(importers) <= {"__init__", "cli", "pipeline", "experiments"}  # above it
+    above = {"__init__", "cli", "pipeline", "experiments", "batch"}
+    assert "pipeline" in importers and set(importers) <= above
     assert "simulate" not in _imports(modules["hardware.boebot"])
 
 

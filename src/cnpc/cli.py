@@ -125,6 +125,17 @@ def _parser() -> argparse.ArgumentParser:
     sweep.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override in every run")
     sweep.add_argument("--out", metavar="DIR", default="results/sweep", help="results folder (results/sweep)")
     sweep.add_argument("--jobs", type=_positive, metavar="N", help="worker processes (default: one a core)")
+    batch = sub.add_parser("batch", help="N runs of one scenario with drawn keys (Monte Carlo), vectorised")
+    batch.add_argument("scenario", nargs="?", metavar="SCENARIO", help="scenario file (default: the lemniscate)")
+    batch.add_argument("--runs", type=_count, required=True, metavar="N", help="how many runs (1 to 100000)")
+    batch.add_argument(
+        "--vary", action="append", default=[], metavar="KEY=SPEC",
+        help="a key drawn per run: uniform:a,b | normal:mu,sigma | choice:v1,v2 | box:dx,dy,dθ | mismatch:f",
+    )  # fmt: skip
+    batch.add_argument("--seed", type=_seed, default=0, metavar="S", help="seed of the draws (0)")
+    batch.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override in every run")
+    batch.add_argument("--out", metavar="DIR", help="results folder (default: results/<scenario name>-batch)")
+    batch.add_argument("--jobs", type=_positive, metavar="N", help="processes for a controller without a compiled step")
     reproduce = sub.add_parser(
         "reproduce", help="the thesis's tables of chapters 5 and 6, faithful and with the defaults, beside its numbers"
     )
@@ -150,12 +161,24 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _positive(text: str) -> int:
+    return _whole(text, 1, 256)
+
+
+def _count(text: str) -> int:
+    return _whole(text, 1, 100_000)
+
+
+def _seed(text: str) -> int:
+    return _whole(text, 0, 2**32 - 1)
+
+
+def _whole(text: str, low: int, high: int) -> int:
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a whole number: {text[:40]!r}") from None
-    if not 1 <= value <= 256:
-        raise argparse.ArgumentTypeError(f"must be 1 to 256, got {value}")
+    if not low <= value <= high:
+        raise argparse.ArgumentTypeError(f"must be {low} to {high}, got {value}")
     return value
 
 
@@ -209,6 +232,28 @@ def _sweep(args: argparse.Namespace, console: Console) -> None:
     save(args.out, "sweep", rows, markdown(header, cells, "cnpc sweep"), {"sweep": sweep_figure(rows, keys)})
     console.print(simple_table(header, cells, "sweep"))
     console.print(f"results in {args.out}/sweep.json, sweep.md and sweep.png")
+
+
+def _batch(args: argparse.Namespace, console: Console) -> None:
+    from cnpc.batch import Vary, run_batch, save_batch
+    from cnpc.folders import check_target
+    from cnpc.scenario import load_scenario
+    from cnpc.tables import progress_bar
+
+    varies = [Vary.parse(text) for text in args.vary]
+    scenario = load_scenario(args.scenario, args.set)
+    out = Path(args.out) if args.out else Path("results") / f"{scenario.name}-batch"
+    check_target(out)
+    with progress_bar(console) as progress:
+        task = progress.add_task(f"{scenario.name}: {args.runs} runs", total=args.runs)
+        base, outcomes = run_batch(
+            args.scenario, varies, args.runs, seed=args.seed, overrides=args.set, workers=args.jobs,
+            done=lambda count: progress.update(task, completed=count),
+        )  # fmt: skip
+        progress.update(task, description=f"{scenario.name}: writing results")
+        save_batch(out, base, outcomes, varies, args.seed)
+    counts = {s: sum(o.status == s for o in outcomes) for s in ("ok", "diverged", "failed", "refused")}
+    console.print(", ".join(f"{c} {s}" for s, c in counts.items()) + f"; results in {out}/summary.md and runs.parquet")
 
 
 def _reproduce(args: argparse.Namespace, console: Console) -> None:
@@ -330,6 +375,7 @@ def main(argv: list[str] | None = None) -> int:
             "compare": _compare,
             "reproduce": _reproduce,
             "sweep": _sweep,
+            "batch": _batch,
             "show": _show,
             "export": _export,
         }

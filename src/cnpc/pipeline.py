@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from cnpc.cognition.planner import PlanResult, plan
+from cnpc.control.base import Controller
 from cnpc.control.registry import build_controller, needs_identifier
 from cnpc.errors import CnpcError
 from cnpc.hardware.boebot import Export, ExportError, write_export
@@ -69,6 +70,26 @@ def plan_scenario(scenario: Scenario | str | Path | dict[str, Any] | None = None
     return plan(scenario.reference(), scenario.obstacle_shapes(), scenario.robot, settings, np.random.default_rng(seed))
 
 
+def build_scenario_controller(
+    scenario: Scenario,
+    on_training: Callable[[], None] | None = None,
+    training_progress: Callable[[str, int, int, float], None] | None = None,
+    cache_dir: Path | None = None,
+) -> Controller:
+    """The controller of ``scenario``, on its robot's identifier (from the cache, trained on a miss) if it needs one.
+
+    ``on_training``, ``training_progress`` and ``cache_dir`` as in `run`.
+    """
+    identifier = None
+    if needs_identifier(scenario.controller):
+        seed, learner = scenario.simulation.seed, identifier_plant(scenario)
+        if on_training is not None and not cache_path(learner, scenario.identifier, seed, cache_dir).exists():
+            on_training()
+        identifier = load_or_train(learner, scenario.identifier, seed, cache_dir, training_progress)
+    sim = scenario.simulation
+    return build_controller(scenario.controller, scenario.robot, sim.sample_time, sim.disturbance, identifier)
+
+
 def run(
     scenario: Scenario | str | Path | dict[str, Any] | None = None,
     *,
@@ -110,22 +131,9 @@ def run(
     """
     scenario = _scenario(scenario)
     planned = plan_scenario(scenario)  # before the loop, which only sees the (re-planned) reference
-    plant = build_plant(scenario)
-    identifier = None
-    if needs_identifier(scenario.controller):
-        seed, learner = scenario.simulation.seed, identifier_plant(scenario)
-        if on_training is not None and not cache_path(learner, scenario.identifier, seed, cache_dir).exists():
-            on_training()
-        identifier = load_or_train(learner, scenario.identifier, seed, cache_dir, training_progress)
-    controller = build_controller(
-        scenario.controller,
-        scenario.robot,
-        scenario.simulation.sample_time,
-        scenario.simulation.disturbance,
-        identifier,
-    )
+    controller = build_scenario_controller(scenario, on_training, training_progress, cache_dir)
     result = simulate(
-        plant,
+        build_plant(scenario),
         controller,
         planned.reference,
         scenario.initial_pose,

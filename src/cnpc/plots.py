@@ -9,10 +9,14 @@ standard set that ``cnpc run`` writes to ``plots/``:
 - ``errors.png``: x, y and θ errors over time (θ wrapped);
 - ``torques.png``: wheel torques with the ±max_torque limits;
 - ``speeds.png``: wheel speeds, linear and angular speed.
+
+`plot_sweep`, `plot_distributions` and `plot_batch_paths` draw the figures of ``cnpc sweep`` and
+``cnpc batch``.
 """
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -288,3 +292,43 @@ def plot_sweep(x_label: str, series: dict[str, tuple[list[float], list[float], l
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     return fig
+
+
+def plot_distributions(figures: dict[str, tuple[np.ndarray, bool]], title: str, path: Path) -> Figure:
+    """A batch's figures, one histogram each (``name → (values, log scale)``; non-finite values left out).
+
+    Saved to ``path``.
+    """
+    fig = Figure(figsize=(9.0, 6.0), layout="constrained")
+    axes = fig.subplots(2, math.ceil(len(figures) / 2)).ravel()
+    for ax, (name, (values, log)) in zip(axes, figures.items(), strict=False):
+        v = np.asarray(values, dtype=float)
+        v = v[np.isfinite(v) & (v > 0 if log else True)]
+        if v.size:
+            bins = np.geomspace(v.min(), v.max(), 30) if log and v.max() > v.min() else 30
+            ax.hist(v, bins=bins, color="tab:blue", alpha=0.8)
+            for q, style in ((50, "-"), (5, ":"), (95, ":")):
+                ax.axvline(np.percentile(v, q), color="black", linestyle=style, linewidth=0.8)
+        ax.set(xlabel=name, ylabel="runs", xscale="log" if log and v.size else "linear")
+        ax.grid(True, alpha=0.3)
+    for ax in axes[len(figures) :]:
+        ax.set_visible(False)
+    fig.suptitle(f"{title}: median (solid), p5 and p95 (dotted)")
+    fig.savefig(path, dpi=110)
+    return fig
+
+
+def plot_batch_paths(
+    reference: np.ndarray, paths: dict[str, np.ndarray], obstacles: tuple[Obstacle, ...], title: str, path: Path
+) -> Figure:
+    """A batch's chosen runs (``label → (K, 2)`` positions, m) against the reference path.  Saved to ``path``."""
+    ax = _axes(None, (6.0, 6.0))
+    for obstacle in obstacles:
+        ax.add_patch(Polygon(obstacle.vertices, closed=True, color="tab:red", alpha=0.4, label=None))
+    ax.plot(reference[:, 0], reference[:, 1], "--", color="tab:gray", label="reference")
+    for label, xy in paths.items():
+        ax.plot(xy[:, 0], xy[:, 1], label=label)
+        ax.plot(*xy[0], "o", color=ax.lines[-1].get_color())
+    _plane(ax, title)
+    ax.figure.savefig(path, dpi=110)
+    return ax.figure

@@ -35,7 +35,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 from pydantic import Field
@@ -259,6 +259,36 @@ def make_step(
     ±max_speed after every sub-step, a projection that models the servo's
     speed limit to within one sub-step.
     """
+    return jax.jit(plant_map(robot, disturbance, sample_time, integrator, substeps, robot.limit_wheel_speed))
+
+
+class PlantParams(NamedTuple):
+    """The plant's numbers as JAX values, for a batch of plants that differ in them (`parametric_step`).
+
+    It reads as both the ``robot`` and the ``disturbance`` of `state_derivative` and `_saturate_wheels`
+    (the same attribute names), so the batch's plant is the same code as `make_step`'s.
+    """
+
+    mass: Any
+    inertia: Any
+    wheel_base: Any
+    wheel_radius: Any
+    max_speed: Any
+    amplitude: Any
+    frequency: Any
+
+    @classmethod
+    def of(cls, robot: RobotParams, disturbance: Disturbance) -> PlantParams:
+        """The numbers of ``robot`` and ``disturbance``."""
+        return cls(robot.mass, robot.inertia, robot.wheel_base, robot.wheel_radius, robot.max_speed,
+                   disturbance.amplitude, disturbance.frequency)  # fmt: skip
+
+
+def plant_map(
+    robot: Any, disturbance: Any, sample_time: float, integrator: Integrator, substeps: int, limit: bool
+) -> Callable[[jnp.ndarray, jnp.ndarray, float], jnp.ndarray]:
+    """The one-sample map of `make_step`, not compiled, for ``robot`` and ``disturbance`` given as settings
+    (their numbers folded into the program) or as a `PlantParams` of traced values."""
     h = sample_time / substeps
 
     def rk4(state: jnp.ndarray, torques: jnp.ndarray, t: float) -> jnp.ndarray:
@@ -276,11 +306,24 @@ def make_step(
     def step(state: jnp.ndarray, torques: jnp.ndarray, t: float) -> jnp.ndarray:
         def body(i: int, s: jnp.ndarray) -> jnp.ndarray:
             s = substep(s, torques, t + i * h)
-            return _saturate_wheels(s, robot) if robot.limit_wheel_speed else s
+            return _saturate_wheels(s, robot) if limit else s
 
         return jax.lax.fori_loop(0, substeps, body, jnp.asarray(state, dtype=jnp.float64))
 
-    return jax.jit(step)
+    return step
+
+
+@functools.lru_cache(maxsize=16)
+def parametric_step(
+    sample_time: float, integrator: Integrator, substeps: int, limit: bool
+) -> Callable[[PlantParams, jnp.ndarray, jnp.ndarray, float], jnp.ndarray]:
+    """``(params, state, torques, t) -> state``: `make_step` with the plant's numbers an argument (`PlantParams`),
+    so one program runs a batch of plants that differ in them (`cnpc.batch`)."""
+
+    def step(params: PlantParams, state: jnp.ndarray, torques: jnp.ndarray, t: float) -> jnp.ndarray:
+        return plant_map(params, params, sample_time, integrator, substeps, limit)(state, torques, t)
+
+    return step
 
 
 @dataclass(frozen=True)

@@ -122,19 +122,49 @@ CHUNK = 25
 shares one compiled program (with a track padded to a bucket, `cnpc.control.predictive.pad_track`)."""
 
 
-@lru_cache(maxsize=32)
-def _chunk_runner(plant_step: Callable, step: Callable, sample_time: float, length: int) -> Callable:
-    """``length`` samples of controller and plant as one jitted ``lax.scan`` (built once per combination)."""
+def chunk_scan(plant_step: Callable, step: Callable, sample_time: float, length: int) -> Callable:
+    """``length`` samples of controller and plant as one ``lax.scan``, not compiled.
 
-    def run(args: Any, carry: Any, state: jnp.ndarray, first: jnp.ndarray) -> tuple:
+    ``run(args, params, carry, state, first) -> ((carry, state), (states, torques, info))`` from sample
+    ``first`` on, with ``plant_step(params, state, torques, t)`` and the controller's pure ``step``
+    (`cnpc.control.base.Compiled`).  The one statement of a sample of the loop: `simulate` compiles it
+    for one run (no ``params``), `cnpc.batch` maps it over a batch of runs.
+    """
+
+    def run(args: Any, params: Any, carry: Any, state: jnp.ndarray, first: jnp.ndarray) -> tuple:
         def sample(loop: tuple, k: jnp.ndarray) -> tuple:
             ctrl, s = loop
             ctrl, tau, info = step(args, ctrl, s[:3], k)
-            return (ctrl, plant_step(s, tau, k * sample_time)), (s, tau, info)
+            return (ctrl, plant_step(params, s, tau, k * sample_time)), (s, tau, info)
 
         return jax.lax.scan(sample, (carry, state), first + jnp.arange(length))
 
+    return run
+
+
+@lru_cache(maxsize=32)
+def _chunk_runner(plant_step: Callable, step: Callable, sample_time: float, length: int) -> Callable:
+    """`chunk_scan` of one run, jitted (built once per combination): ``(args, carry, state, first)``."""
+    scan = chunk_scan(lambda _, s, tau, t: plant_step(s, tau, t), step, sample_time, length)
+
+    def run(args: Any, carry: Any, state: jnp.ndarray, first: jnp.ndarray) -> tuple:
+        return scan(args, None, carry, state, first)
+
     return jax.jit(run)
+
+
+def check_torques(taus: np.ndarray, sample_time: float) -> None:
+    """Refuse a run whose ``(K, 2)`` torques hold a non-finite value, naming the first sample's time.
+
+    Raises
+    ------
+    PlantError
+        The check `Plant.step` makes each sample of the written-out loop, made once on a compiled run.
+    """
+    bad = np.flatnonzero(~np.isfinite(taus).all(axis=1))
+    if bad.size:
+        k = int(bad[0])
+        raise PlantError(f"torques must be finite, got [{taus[k, 0]}, {taus[k, 1]}] at t = {k * sample_time:g} s")
 
 
 def clear_compiled() -> None:
@@ -174,10 +204,6 @@ def _compiled_loop(plant: Plant, pure: Compiled, state: np.ndarray, K: int, prog
         if progress is not None:
             progress(min(K, (c + 1) * length))
     states, taus, raw = jax.tree.map(lambda *a: np.concatenate(a)[:K], *rows)
-    bad = np.flatnonzero(~np.isfinite(taus).all(axis=1))
-    if bad.size:  # the check `Plant.step` makes each sample of the written-out loop, made once on the result
-        k = int(bad[0])
-        t = k * plant.sample_time
-        raise PlantError(f"torques must be finite, got [{taus[k, 0]}, {taus[k, 1]}] at t = {t:g} s")
+    check_torques(taus, plant.sample_time)
     info = {key: np.asarray(value, dtype=float) for key, value in pure.rows(raw).items()}
     return states[:, :3], states[:, 3:], taus, np.concatenate(seconds)[:K], info
