@@ -150,7 +150,7 @@ def test_the_folder_has_one_row_a_run_in_parquet_and_json(tmp_path):
         assert got["status"] == outcome.status and got["robot.mass"] == outcome.drawn["robot.mass"]
         assert got["simulation.initial_pose.theta"] == outcome.drawn["simulation.initial_pose"][2]
         if outcome.metrics is not None:
-            assert got["mse.x"] == outcome.metrics["mse"]["x"]
+            assert got["metrics.mse.x"] == outcome.metrics["mse"]["x"]
     text = (out / "summary.md").read_text()
     assert "| mse.x |" in text and "robot.mass" in text and "| sample_time |" not in text  # constants left out
     assert load_scenario(out / "scenario.toml").resolved() == base.resolved()

@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pyarrow.parquet as pq
 import pytest
 
 from cnpc.control.registry import KINDS
@@ -112,6 +113,13 @@ def test_compare_and_sweep_write_their_tables_and_plot(tmp_path):
     assert (
         "| circle | kanayama |" in text and "failed: " in text and "controller.kx" in text and "max pos. error" in text
     )
+    frame = pq.read_table(tmp_path / "cmp" / "compare.parquet").to_pylist()  # the same rows, as columns
+    assert [f["scenario"] for f in frame] == [r.get("scenario") for r in rows]
+    for got, row in zip(frame, rows, strict=True):
+        assert (got["error"] is None) == ("error" not in row)
+        if "error" not in row:
+            assert got["metrics.mse.x"] == row["metrics"]["mse"]["x"] and got["scenario.simulation.samples"] == 12
+            assert got["scenario.controller.kind"] == "kanayama" and got["scenario.robot.mass"] == 0.65
 
     done = cnpc_cli("sweep", str(EXAMPLES / "circle.toml"), "--grid", "simulation.samples=10,14", "--set",
                     "controller.kind=kanayama", "--out", "sw", cwd=tmp_path)  # fmt: skip
@@ -121,6 +129,9 @@ def test_compare_and_sweep_write_their_tables_and_plot(tmp_path):
     header, cells = sweep_cells(rows, ["simulation.samples"])
     assert header[0] == "simulation.samples" and [c[0] for c in cells] == ["10", "14"]
     assert (tmp_path / "sw" / "sweep.png").stat().st_size > 1000
+    frame = pq.read_table(tmp_path / "sw" / "sweep.parquet").to_pylist()
+    assert [f["point.simulation.samples"] for f in frame] == ["10", "14"]
+    assert [f["metrics.samples"] for f in frame] == [10, 14]
 
 
 def test_a_bad_grid_is_refused(tmp_path):

@@ -360,7 +360,7 @@ def _pooled(side: Scenario, members: list[tuple[Outcome, Scenario]], workers: in
 
 def flat(outcome: Outcome) -> dict[str, Any]:
     """One row of ``runs.parquet``: run, status, error, the drawn values (a pose as three columns) and
-    every scalar metric (nested keys joined by dots)."""
+    every metric, ``metrics.`` and its nested keys joined by dots (`cnpc.columns.flatten`)."""
     from cnpc.columns import flatten
 
     row: dict[str, Any] = {"run": outcome.run, "status": outcome.status, "error": outcome.error}
@@ -369,16 +369,16 @@ def flat(outcome: Outcome) -> dict[str, Any]:
             row.update({f"{key}.{axis}": v for axis, v in zip(("x", "y", "theta"), value, strict=True)})
         else:
             row[key] = value
-    row.update(flatten(outcome.metrics or {}))
+    row.update(flatten(outcome.metrics or {}, "metrics."))
     return row
 
 
 STATUSES = ("ok", "diverged", "failed", "refused")
 FIGURES = {
-    "MSE x + y (m²)": ("mse.x", "mse.y", True),
-    "position error after 10 s, max (m)": ("max_abs_error.position_steady", None, True),
-    "peak wheel speed (m/s)": ("peak.wheel_speed", None, False),
-    "RMS v − v_r after 10 s (m/s)": ("speed_error_rms.linear", None, True),
+    "MSE x + y (m²)": ("metrics.mse.x", "metrics.mse.y", True),
+    "position error after 10 s, max (m)": ("metrics.max_abs_error.position_steady", None, True),
+    "peak wheel speed (m/s)": ("metrics.peak.wheel_speed", None, False),
+    "RMS v − v_r after 10 s (m/s)": ("metrics.speed_error_rms.linear", None, True),
 }
 """The distributions ``plots/distributions.png`` shows: name → (column, column added to it, log scale)."""
 
@@ -412,7 +412,8 @@ def summary(name: str, kind: str, rows: list[dict[str, Any]], varies: list[Vary]
         if min(numbers) == max(numbers) and len(numbers) > 1:
             continue  # the same in every run (the sample time, K)
         p5, p50, p95 = np.percentile(numbers, [5, 50, 95])
-        cells.append([key, fmt(float(p50), 3), fmt(float(p5), 3), fmt(float(p95), 3), str(len(numbers))])
+        figures = [fmt(float(q), 3) for q in (p50, p5, p95)]
+        cells.append([key.removeprefix("metrics."), *figures, str(len(numbers))])
     table = markdown(["figure", "median", "p5", "p95", "runs"], cells, f"the {len(ran)} runs that ran")
     return "\n".join(lines) + "\n" + table.replace("# the", "## the", 1)
 

@@ -121,6 +121,7 @@ def run_job(job: Job) -> dict[str, Any]:
     try:
         scenario = load_scenario(job["scenario"], job.get("set", []))
         row.update(scenario=scenario.name, controller=scenario.controller.model_dump(mode="json"))
+        row["settings"] = scenario.resolved()
         row["metrics"] = run(scenario).metrics
     except CnpcError as exc:
         row["error"] = str(exc)
@@ -149,11 +150,27 @@ def prepare(jobs: list[Job]) -> None:
             load_or_train(plant, scenario.identifier, scenario.simulation.seed)
 
 
+def columns(row: dict[str, Any]) -> dict[str, Any]:
+    """One run's row of ``{kind}.parquet``: the scenario's name, the error (None when it ran), the sweep's
+    grid point (``point.KEY``), the ``--set`` overrides, every key of the resolved scenario
+    (``scenario.robot.mass``) and every metric (``metrics.mse.x``), as `cnpc.columns.flatten` joins them."""
+    from cnpc.columns import flatten
+
+    job = row.get("job", {})
+    out = {"scenario": row.get("scenario"), "error": row.get("error"), "set": job.get("set", [])}
+    out.update(flatten(job.get("point", {}), "point."))
+    out.update(flatten(row.get("settings", {}), "scenario."))
+    out.update(flatten(row.get("metrics", {}), "metrics."))
+    return out
+
+
 def save(
     directory: str | Path, kind: str, rows: list[dict], text: str, figures: dict[str, Callable[[Path], None]]
 ) -> Path:
-    """Write ``DIR/{kind}.json`` (one object a run), ``DIR/{kind}.md`` and ``DIR/{name}.png`` for each of
-    ``figures`` (name → a function drawing to a path), all or nothing."""
+    """Write ``DIR/{kind}.json`` (one object a run), ``DIR/{kind}.parquet`` (one row a run, `columns`),
+    ``DIR/{kind}.md`` and ``DIR/{name}.png`` for each of ``figures`` (name → a function drawing to a
+    path), all or nothing."""
+    from cnpc.columns import write_parquet
     from cnpc.folders import write_atomically
     from cnpc.output import strict_json
 
@@ -161,6 +178,7 @@ def save(
 
     def fill(tmp: Path) -> None:
         (tmp / f"{kind}.json").write_text(data)
+        write_parquet([columns(row) for row in rows], tmp / f"{kind}.parquet")
         (tmp / f"{kind}.md").write_text(text)
         for name, draw in figures.items():
             draw(tmp / f"{name}.png")
