@@ -18,7 +18,7 @@ import pytest
 PACKAGE = Path(__file__).parents[1] / "src" / "cnpc"
 
 LAYERS = [
-    {"errors", "settings", "_jax", "pending", "programs"},
+    {"errors", "settings", "_jax", "pending", "programs", "cluster"},
     {"geometry", "robot", "trajectory", "nn"},
     {"control", "identify", "cognition"},
     {"record", "simulate", "metrics"},
@@ -78,8 +78,8 @@ def test_the_named_arrows_are_gone():
     assert not _imports(modules["control.base"]) & {"control.kanayama", "control.registry"}
     assert not _imports(modules["simulate"]) & {"plots", "output", "scenario", "folders"}
     importers = [m for m, p in modules.items() if "scenario" in _imports(p)]
-    above = {"__init__", "cli", "pipeline", "experiments", "batch"}
-    assert "pipeline" in importers and set(importers) <= above
+    above = {"__init__", "cli", "pipeline", "experiments"}
+    assert "pipeline" in importers and {m for m in importers if _room(m) != "batch"} <= above
     assert "simulate" not in _imports(modules["hardware.boebot"])
 
 

@@ -118,6 +118,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     compare.add_argument("--out", metavar="DIR", default="results/compare", help="results folder (results/compare)")
     compare.add_argument("--jobs", type=_positive, metavar="N", help="worker processes (default: one a core)")
+    _ray_option(compare)
     compare.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override in every run")
     sweep = sub.add_parser("sweep", help="run a grid over scenario keys and tabulate and plot it")
     sweep.add_argument("scenario", nargs="?", metavar="SCENARIO", help="scenario file (default: the lemniscate)")
@@ -125,6 +126,7 @@ def _parser() -> argparse.ArgumentParser:
     sweep.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override in every run")
     sweep.add_argument("--out", metavar="DIR", default="results/sweep", help="results folder (results/sweep)")
     sweep.add_argument("--jobs", type=_positive, metavar="N", help="worker processes (default: one a core)")
+    _ray_option(sweep)
     batch = sub.add_parser("batch", help="N runs of one scenario with drawn keys (Monte Carlo), vectorised")
     batch.add_argument("scenario", nargs="?", metavar="SCENARIO", help="scenario file (default: the lemniscate)")
     batch.add_argument("--runs", type=_count, required=True, metavar="N", help="how many runs (1 to 100000)")
@@ -136,6 +138,7 @@ def _parser() -> argparse.ArgumentParser:
     batch.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override in every run")
     batch.add_argument("--out", metavar="DIR", help="results folder (default: results/<scenario name>-batch)")
     batch.add_argument("--jobs", type=_positive, metavar="N", help="processes for a controller without a compiled step")
+    _ray_option(batch)
     reproduce = sub.add_parser(
         "reproduce", help="the thesis's tables of chapters 5 and 6, faithful and with the defaults, beside its numbers"
     )
@@ -144,6 +147,7 @@ def _parser() -> argparse.ArgumentParser:
         "--only", action="append", choices=TABLES, metavar="TABLE", help=f"one of {', '.join(TABLES)} (repeatable)"
     )
     reproduce.add_argument("--jobs", type=_positive, metavar="N", help="worker processes (default: one a core)")
+    _ray_option(reproduce)
     reproduce.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override in every run")
     show = sub.add_parser("show", help="print the metrics of a results folder")
     show.add_argument("directory", metavar="DIR")
@@ -158,6 +162,14 @@ def _parser() -> argparse.ArgumentParser:
         help="Parallax's servo wiring (forward: 650 on P12, 850 on P13) instead of the thesis's signs (7.5, 7.6)",
     )
     return parser
+
+
+def _ray_option(command: argparse.ArgumentParser) -> None:
+    command.add_argument(
+        "--ray", nargs="?", const="", metavar="ADDRESS",
+        help="run the jobs as Ray tasks: a local Ray with this machine's cores, or the cluster at ADDRESS "
+        "(pip install 'cnpc[ray]')",
+    )  # fmt: skip
 
 
 def _positive(text: str) -> int:
@@ -182,6 +194,14 @@ def _whole(text: str, low: int, high: int) -> int:
     return value
 
 
+def _connect(address: str | None) -> None:
+    """With ``--ray``, start or reach Ray before any work, so a missing Ray or cluster is one line at once."""
+    if address is not None:
+        from cnpc.cluster import start
+
+        start(address or None)
+
+
 def _experiment(jobs: list, kind: str, args: argparse.Namespace, console: Console) -> list:
     """Train what the jobs need, run them in a pool with a progress bar; the rows."""
     from cnpc.experiments import prepare, run_jobs
@@ -190,12 +210,13 @@ def _experiment(jobs: list, kind: str, args: argparse.Namespace, console: Consol
 
     out = Path(args.out)
     check_target(out)
+    _connect(args.ray)
     with progress_bar(console) as progress:
         task = progress.add_task(f"{kind}: identifiers", total=len(jobs))
         prepare(jobs)
         progress.update(task, description=f"{kind}: {len(jobs)} runs")
 
-        return run_jobs(jobs, args.jobs, lambda count: progress.update(task, completed=count))
+        return run_jobs(jobs, args.jobs, lambda count: progress.update(task, completed=count), args.ray)
 
 
 def _compare(args: argparse.Namespace, console: Console) -> None:
@@ -244,10 +265,11 @@ def _batch(args: argparse.Namespace, console: Console) -> None:
     scenario = load_scenario(args.scenario, args.set)
     out = Path(args.out) if args.out else Path("results") / f"{scenario.name}-batch"
     check_target(out)
+    _connect(args.ray)
     with progress_bar(console) as progress:
         task = progress.add_task(f"{scenario.name}: {args.runs} runs", total=args.runs)
         base, outcomes = run_batch(
-            args.scenario, varies, args.runs, seed=args.seed, overrides=args.set, workers=args.jobs,
+            args.scenario, varies, args.runs, seed=args.seed, overrides=args.set, workers=args.jobs, ray=args.ray,
             done=lambda count: progress.update(task, completed=count),
         )  # fmt: skip
         progress.update(task, description=f"{scenario.name}: writing results")

@@ -186,8 +186,21 @@ def save(
     return write_atomically(directory, fill, kind, {"name": kind, "scenario_sha256": None})
 
 
-def run_jobs(jobs: list[Job], workers: int | None = None, done: Callable[[int], None] | None = None) -> list[dict]:
-    """Every job in a process pool of ``workers`` (default: one a core); rows in the jobs' order."""
+def run_jobs(
+    jobs: list[Job], workers: int | None = None, done: Callable[[int], None] | None = None, ray: str | None = None
+) -> list[dict]:
+    """Every job in a process pool of ``workers`` (default: one a core), or as Ray tasks when ``ray`` is
+    given (``""``: a local Ray with this machine's cores, else a cluster's address; `cnpc.cluster`);
+    rows in the jobs' order."""
+    if ray is not None:
+        from cnpc.cluster import ray_map
+
+        rows = []
+        for count, row in enumerate(ray_map([(run_job, (job,)) for job in jobs], ray or None), start=1):
+            rows.append(row)
+            if done is not None:
+                done(count)
+        return rows
     workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
     rows: list[dict | None] = [None] * len(jobs)
     context = multiprocessing.get_context("spawn")  # JAX is not fork-safe

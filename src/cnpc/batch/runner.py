@@ -1,0 +1,254 @@
+"""A batch's runs: grouped by the controller's side, each group's runs vmapped in chunks or pooled one by one.
+
+Every unit of work is a plain-data task, so it runs the same in this process, a worker of the process
+pool or a Ray task (`cnpc.cluster`): a chunk of one group's runs through the vmapped compiled loop
+(`_chunk`), or one run of a controller without a compiled step (`_one`).  Each gives, per run, a
+`Result`: the status, the error, the metrics and the path.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing
+import os
+import time
+from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from functools import lru_cache
+from operator import itemgetter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cnpc import programs
+from cnpc._jax import jax, jnp
+from cnpc.batch.draws import PLANT_KEYS, POSE_KEY, Vary, draws, setting
+from cnpc.errors import CnpcError
+from cnpc.record import RunResult
+from cnpc.robot import PlantParams, parametric_step
+from cnpc.scenario import Scenario, load_scenario
+from cnpc.simulate import CHUNK, check_torques, chunk_scan
+
+LANES = 64
+"""Runs a compiled batch program carries at once (memory: each lane holds its own K samples of output)."""
+DIVERGED = 0.1
+"""A run whose largest position error after t = 10 s exceeds this (m) has diverged (issue 16's rule)."""
+
+Result = tuple[str, str | None, dict[str, Any] | None, np.ndarray | None]
+"""One run's end: status, error, metrics, path ``(K, 2)``."""
+
+
+@dataclass
+class Outcome:
+    """One run of a batch: its draws, its status, and (when it ran) its metrics and path."""
+
+    run: int
+    drawn: dict[str, Any]
+    status: str = "refused"
+    error: str | None = None
+    metrics: dict[str, Any] | None = None
+    pose: np.ndarray | None = field(default=None, repr=False)
+
+
+@dataclass(frozen=True)
+class Task:
+    """A unit of work: ``function(*args)`` gives the `Result` of each of ``outcomes``' runs."""
+
+    outcomes: tuple[Outcome, ...]
+    function: Callable[..., list[Result]]
+    args: tuple
+    compiled: bool
+
+
+def run_batch(
+    source: str | Path | dict[str, Any] | None,
+    varies: list[Vary],
+    runs: int,
+    *,
+    seed: int = 0,
+    overrides: list[str] = (),
+    lanes: int = LANES,
+    workers: int | None = None,
+    ray: str | None = None,
+    done: Callable[[int], None] | None = None,
+) -> tuple[Scenario, list[Outcome]]:
+    """Run ``runs`` draws of the scenario ``source`` (with ``overrides``) and return each run's `Outcome`.
+
+    Parameters
+    ----------
+    source : path, dict or None
+        What `cnpc.load_scenario` takes.
+    varies : list of Vary
+        The drawn keys.
+    runs : int
+        N.
+    seed : int
+        Seed of the draws (not of the runs: ``simulation.seed`` stays the scenario's unless drawn).
+    overrides : list of str
+        ``--set`` texts applied to every run.
+    lanes : int
+        Runs a compiled program carries at once.
+    workers : int, optional
+        Processes for the runs of a controller without a compiled step (default: one a core).
+    ray : str, optional
+        Run every task on Ray: ``""`` for a local Ray with this machine's cores, else a cluster's address.
+    done : callable, optional
+        Called with the number of runs finished.
+
+    Returns
+    -------
+    (Scenario, list of Outcome)
+        The scenario without draws, and the runs in order.
+    """
+    base = load_scenario(source, list(overrides))
+    data = base.resolved()
+    outcomes = [Outcome(i, d) for i, d in enumerate(draws(base, varies, runs, seed))]
+    groups: dict[tuple[str, ...], list[tuple[Outcome, Scenario]]] = {}
+    for outcome in outcomes:
+        own = [setting(k, v) for k, v in outcome.drawn.items() if k not in (*PLANT_KEYS, POSE_KEY)]
+        try:
+            full = load_scenario(data, [*own, *(setting(k, v) for k, v in outcome.drawn.items())])
+        except CnpcError as exc:
+            outcome.error = str(exc)
+            continue
+        groups.setdefault(tuple(own), []).append((outcome, full))
+    tasks = [t for own, members in groups.items() for t in _tasks(load_scenario(data, list(own)), members, lanes)]
+    finished = runs - sum(len(t.outcomes) for t in tasks)  # refused, or failed with their group
+    for task, results in _execute(tasks, workers, ray):
+        for outcome, (status, error, metrics, path) in zip(task.outcomes, results, strict=False):
+            outcome.status, outcome.error, outcome.metrics, outcome.pose = status, error, metrics, path
+        finished += len(task.outcomes)
+        if done is not None:
+            done(finished)
+    return base, outcomes
+
+
+def _tasks(side: Scenario, members: list[tuple[Outcome, Scenario]], lanes: int) -> list[Task]:
+    """One group's tasks: chunks of ``lanes`` runs if its controller is compiled, else one task a run.
+
+    The group's controller is built here first (training its identifier on a cache miss, once, before any
+    worker reads the cache); if it cannot be, each run fails with that error and there is no task.
+    """
+    side_data = side.resolved()
+    try:
+        controller = _prepared(_key(side_data))[2]
+    except CnpcError as exc:
+        for outcome, _ in members:
+            outcome.status, outcome.error = "failed", str(exc)
+        return []
+    if getattr(controller, "compiled", None) is None:
+        return [Task((o,), _one, (side_data, full.resolved()), False) for o, full in members]
+    lanes = max(1, min(lanes, len(members)))
+    tasks = []
+    for start in range(0, len(members), lanes):
+        chunk = members[start : start + lanes]
+        fulls = [full.resolved() for _, full in chunk]
+        padded = fulls + fulls[-1:] * (lanes - len(chunk))
+        tasks.append(Task(tuple(o for o, _ in chunk), _chunk, (side_data, padded), True))
+    return tasks
+
+
+def _execute(tasks: list[Task], workers: int | None, ray: str | None) -> Iterator[tuple[Task, list[Result]]]:
+    """Each task with its results, as they finish: on Ray, or the compiled chunks here and the rest in a pool."""
+    if ray is not None:
+        from cnpc.cluster import ray_map
+
+        yield from zip(tasks, ray_map([(t.function, t.args) for t in tasks], ray or None), strict=True)
+        return
+    for task in (t for t in tasks if t.compiled):
+        yield task, task.function(*task.args)
+    single = [t for t in tasks if not t.compiled]
+    if not single:
+        return
+    context = multiprocessing.get_context("spawn")  # JAX is not fork-safe
+    with ProcessPoolExecutor(max_workers=max(1, min(workers or os.cpu_count() or 1, len(single))),
+                             mp_context=context) as pool:  # fmt: skip
+        futures = {pool.submit(t.function, *t.args): t for t in single}
+        for future in as_completed(futures):
+            yield futures[future], future.result()
+
+
+def _key(data: dict[str, Any]) -> str:
+    return json.dumps(data, sort_keys=True)
+
+
+@lru_cache(maxsize=4)
+def _prepared(key: str) -> tuple[Scenario, Any, Any]:
+    """A group's scenario, re-planned reference and controller, built once per process."""
+    from cnpc.pipeline import build_scenario_controller, plan_scenario
+
+    side = load_scenario(json.loads(key))
+    return side, plan_scenario(side), build_scenario_controller(side)
+
+
+def _chunk(side_data: dict[str, Any], fulls: list[dict[str, Any]]) -> list[Result]:
+    """Runs of one group (its scenario ``side_data``; the runs' drawn scenarios ``fulls``, the last repeated
+    to fill the chunk) as one vmapped compiled loop: the `Result` of each."""
+    side, planned, controller = _prepared(_key(side_data))
+    members = [load_scenario(full) for full in fulls]
+    sim, reference = side.simulation, planned.reference
+    poses = [np.asarray(full.initial_pose, dtype=float) for full in members]
+    offers = [controller.compiled(controller.reset(reference, pose.copy())) for pose in poses]
+    pure = offers[0]
+    stack = lambda *leaves: jnp.stack([jnp.asarray(a) for a in leaves])  # noqa: E731
+    carry = jax.tree.map(stack, *(o.carry for o in offers))
+    params = jax.tree.map(stack, *(PlantParams.of(full.robot, full.simulation.disturbance) for full in members))
+    state = jnp.asarray(np.stack([np.concatenate([p, [0.0, 0.0]]) for p in poses]))
+    statics = (sim.sample_time, sim.integrator, sim.substeps, side.robot.limit_wheel_speed)
+    scan = chunk_scan(parametric_step(*statics), pure.step, sim.sample_time, CHUNK)
+    program = programs.compiled(
+        f"batch {CHUNK} | plant {statics} | {programs.describe(pure.step)}",
+        lambda: jax.jit(jax.vmap(scan, (None, 0, 0, 0, None))),
+        (pure.args, params, carry, state, jnp.asarray(0)),
+    )
+    K = reference.samples
+    rows, seconds, loop = [], 0.0, (carry, state)
+    for c in range(max(1, math.ceil(K / CHUNK))):
+        clock = time.perf_counter()
+        loop, out = program(pure.args, params, *loop, jnp.asarray(c * CHUNK))
+        rows.append(jax.device_get(out))
+        seconds += time.perf_counter() - clock
+    states, taus, raw = jax.tree.map(lambda *a: np.concatenate(a, axis=1)[:, :K], *rows)
+    step_seconds = np.full(K, seconds / (K * len(members)))
+    results = []
+    for lane, full in enumerate(members):
+        try:
+            check_torques(taus[lane], sim.sample_time)
+        except CnpcError as exc:
+            results.append(("failed", str(exc), None, None))
+            continue
+        info = {k: np.asarray(v, dtype=float) for k, v in pure.rows(jax.tree.map(itemgetter(lane), raw)).items()}
+        result = RunResult(
+            reference=reference, pose=states[lane, :, :3], speeds=states[lane, :, 3:], torques=taus[lane],
+            step_seconds=step_seconds, info=info, robot=full.robot, controller=controller.name,
+            obstacles=side.obstacle_shapes(), plan=planned if planned.detours else None,
+        )  # fmt: skip
+        results.append(_ended(result))
+    return results
+
+
+def _ended(result: RunResult) -> Result:
+    """The `Result` of a run that completed: whether it diverged, its metrics and its path."""
+    metrics = result.metrics
+    late = metrics["max_abs_error"].get("position_steady")
+    return "diverged" if late is not None and late > DIVERGED else "ok", None, metrics, np.array(result.pose[:, :2])
+
+
+def _one(side_data: dict[str, Any], full: dict[str, Any]) -> list[Result]:
+    """One run of a group whose controller has no compiled step: the group's controller on the drawn plant."""
+    from cnpc.pipeline import build_plant
+    from cnpc.simulate import simulate
+
+    try:
+        side, planned, controller = _prepared(_key(side_data))
+        drawn = load_scenario(full)
+        result = simulate(build_plant(drawn), controller, planned.reference, drawn.initial_pose,
+                          obstacles=side.obstacle_shapes())  # fmt: skip
+        return [_ended(result)]
+    except CnpcError as exc:
+        return [("failed", str(exc), None, None)]
+    except Exception as exc:  # a failed run is a row, never the end of the batch
+        return [("failed", f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"[:300], None, None)]
