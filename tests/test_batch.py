@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -92,6 +93,41 @@ def test_the_neural_methodology_batches_too(default_identifier):
         np.testing.assert_allclose(outcome.pose, single.pose[:, :2], rtol=0, atol=1e-9)
 
 
+def test_each_runs_metrics_are_a_single_runs_of_its_draws():
+    """Drawn starts and a drawn gain (two groups, two programs): every metric but the wall-clock ones is
+    that of `cnpc run` on the scenario with the run's drawn values set, to 1e-9."""
+    from cnpc.batch.draws import setting
+    from cnpc.columns import flatten
+
+    varies = [Vary.parse("simulation.initial_pose=box:0.1,0.1,0.3"), Vary.parse("controller.kx=choice:1.5,3")]
+    _, outcomes = run_batch(CIRCLE, varies, 5, seed=5)
+    assert {o.drawn["controller.kx"] for o in outcomes} == {"1.5", "3"}
+    for outcome in outcomes:
+        single = run(load_scenario(CIRCLE, [setting(k, v) for k, v in outcome.drawn.items()])).metrics
+        got, want = flatten(outcome.metrics), flatten(single)
+        assert got.keys() == want.keys()
+        for key, value in want.items():
+            if key.startswith("compute."):
+                continue
+            assert got[key] == (pytest.approx(value, rel=1e-9, abs=1e-15) if isinstance(value, float) else value), key
+
+
+@pytest.mark.parametrize("kind", ["kanayama", "neural"])
+def test_restart_gives_the_carry_reset_gives(kind, default_identifier):
+    """`Compiled.restart` (how a batch starts its runs from one `reset`) is `reset` from the other pose."""
+    scenario = load_scenario({"simulation": {"samples": 20}, "controller": {"kind": kind}})
+    controller, reference = build_scenario_controller(scenario), scenario.reference()
+    first = controller.compiled(controller.reset(reference, np.array(scenario.initial_pose)))
+    other = np.array([0.3, -0.2, 1.0])
+    want = controller.compiled(controller.reset(reference, other)).carry
+    got = first.restart(first.carry, other)
+    import jax
+
+    assert jax.tree.structure(got) == jax.tree.structure(want)
+    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 def test_a_plant_draw_moves_the_plant_and_not_the_controller():
     """Each run is the scenario's controller (its model: the scenario's mass) on a robot of the drawn mass,
     starting at the drawn pose: the same run written out by hand."""
@@ -154,6 +190,27 @@ def test_the_folder_has_one_row_a_run_in_parquet_and_json(tmp_path):
     text = (out / "summary.md").read_text()
     assert "| mse.x |" in text and "robot.mass" in text and "| sample_time |" not in text  # constants left out
     assert load_scenario(out / "scenario.toml").resolved() == base.resolved()
+    _read_back_elsewhere(out / "runs.parquet", outcomes)
+
+
+def _read_back_elsewhere(path, outcomes):
+    """DuckDB runs the README's query on the file, and polars reads the documented columns."""
+    import duckdb
+    import polars as pl
+
+    readme = (Path(__file__).parents[1] / "README.md").read_text()
+    query = readme.split("```sql\n", 1)[1].split("```", 1)[0]
+    assert "FROM 'results/circle-batch/runs.parquet'" in query
+    got = duckdb.sql(query.replace("results/circle-batch/runs.parquet", str(path))).fetchall()
+    ran = [o for o in outcomes if o.metrics is not None]
+    by_status = {status: (runs, mse) for status, runs, mse in got}
+    assert sum(runs for runs, _ in by_status.values()) == len(outcomes)
+    expected = np.median([o.metrics["mse"]["x"] + o.metrics["mse"]["y"] for o in ran if o.status == "ok"])
+    assert by_status["ok"][1] == pytest.approx(expected, rel=1e-12)
+    frame = pl.read_parquet(path)
+    assert frame.height == len(outcomes)
+    assert {"run", "status", "error", "robot.mass", "simulation.initial_pose.x", "metrics.mse.x"} <= set(frame.columns)
+    assert frame["status"].to_list() == [o.status for o in outcomes]
 
 
 def _cnpc(*args, cwd):

@@ -29,7 +29,7 @@ from cnpc.batch.draws import PLANT_KEYS, POSE_KEY, Vary, draws, setting
 from cnpc.errors import CnpcError
 from cnpc.record import RunResult
 from cnpc.robot import PlantParams, parametric_step
-from cnpc.scenario import Scenario, load_scenario
+from cnpc.scenario import Scenario, load_scenario, parse_override
 from cnpc.simulate import CHUNK, check_torques, chunk_scan
 
 LANES = 64
@@ -106,16 +106,25 @@ def run_batch(
     base = load_scenario(source, list(overrides))
     data = base.resolved()
     outcomes = [Outcome(i, d) for i, d in enumerate(draws(base, varies, runs, seed))]
-    groups: dict[tuple[str, ...], list[tuple[Outcome, Scenario]]] = {}
+    sides: dict[tuple[str, ...], Scenario | CnpcError] = {}
+    groups: dict[tuple[str, ...], list[tuple[Outcome, dict[str, Any]]]] = {}
     for outcome in outcomes:
-        own = [setting(k, v) for k, v in outcome.drawn.items() if k not in (*PLANT_KEYS, POSE_KEY)]
+        own = tuple(setting(k, v) for k, v in outcome.drawn.items() if k not in (*PLANT_KEYS, POSE_KEY))
+        if own not in sides:
+            try:
+                sides[own] = load_scenario(data, list(own))
+            except CnpcError as exc:
+                sides[own] = exc
         try:
-            full = load_scenario(data, [*own, *(setting(k, v) for k, v in outcome.drawn.items())])
+            side = sides[own]
+            if isinstance(side, CnpcError):
+                raise side
+            member = _member(side, outcome.drawn, data, own)
         except CnpcError as exc:
             outcome.error = str(exc)
             continue
-        groups.setdefault(tuple(own), []).append((outcome, full))
-    tasks = [t for own, members in groups.items() for t in _tasks(load_scenario(data, list(own)), members, lanes)]
+        groups.setdefault(own, []).append((outcome, member))
+    tasks = [t for own, members in groups.items() for t in _tasks(sides[own], members, lanes)]
     finished = runs - sum(len(t.outcomes) for t in tasks)  # refused, or failed with their group
     for task, results in _execute(tasks, workers, ray):
         for outcome, (status, error, metrics, path) in zip(task.outcomes, results, strict=False):
@@ -126,7 +135,34 @@ def run_batch(
     return base, outcomes
 
 
-def _tasks(side: Scenario, members: list[tuple[Outcome, Scenario]], lanes: int) -> list[Task]:
+def _member(side: Scenario, drawn: dict[str, Any], data: dict[str, Any], own: tuple[str, ...]) -> dict[str, Any]:
+    """One run's plant and start as plain data (``pose``, ``robot`` and ``disturbance`` updates of ``side``),
+    each drawn value checked against its key's bounds.
+
+    Raises
+    ------
+    ScenarioError
+        A drawn value out of its bounds: the scenario's own one-line message for it.
+    """
+    from pydantic import ValidationError
+
+    from cnpc.robot import Disturbance, RobotParams
+
+    values = {k: parse_override(setting(k, v))[1] for k, v in drawn.items()}  # a choice's text as TOML reads it
+    robot = {k.split(".")[-1]: v for k, v in values.items() if k.startswith("robot.")}
+    disturbance = {k.split(".")[-1]: v for k, v in values.items() if k.startswith("simulation.disturbance.")}
+    pose = values.get(POSE_KEY, side.initial_pose)
+    try:  # the settings models alone: a whole scenario's validation a run would cost milliseconds
+        RobotParams.model_validate({**side.robot.model_dump(), **robot})
+        Disturbance.model_validate({**side.simulation.disturbance.model_dump(), **disturbance})
+        type(side.simulation).model_validate({**side.simulation.model_dump(), "initial_pose": pose})
+    except ValidationError:
+        load_scenario(data, [*own, *(setting(k, v) for k, v in drawn.items())])  # raises the scenario's message
+        raise  # pragma: no cover - the scenario refuses what its parts refuse
+    return {"pose": [float(a) for a in pose], "robot": robot, "disturbance": disturbance}
+
+
+def _tasks(side: Scenario, members: list[tuple[Outcome, dict[str, Any]]], lanes: int) -> list[Task]:
     """One group's tasks: chunks of ``lanes`` runs if its controller is compiled, else one task a run.
 
     The group's controller is built here first (training its identifier on a cache miss, once, before any
@@ -140,13 +176,12 @@ def _tasks(side: Scenario, members: list[tuple[Outcome, Scenario]], lanes: int) 
             outcome.status, outcome.error = "failed", str(exc)
         return []
     if getattr(controller, "compiled", None) is None:
-        return [Task((o,), _one, (side_data, full.resolved()), False) for o, full in members]
+        return [Task((o,), _one, (side_data, member), False) for o, member in members]
     lanes = max(1, min(lanes, len(members)))
     tasks = []
     for start in range(0, len(members), lanes):
         chunk = members[start : start + lanes]
-        fulls = [full.resolved() for _, full in chunk]
-        padded = fulls + fulls[-1:] * (lanes - len(chunk))
+        padded = [m for _, m in chunk] + [chunk[-1][1]] * (lanes - len(chunk))  # one program's shape
         tasks.append(Task(tuple(o for o, _ in chunk), _chunk, (side_data, padded), True))
     return tasks
 
@@ -184,19 +219,33 @@ def _prepared(key: str) -> tuple[Scenario, Any, Any]:
     return side, plan_scenario(side), build_scenario_controller(side)
 
 
-def _chunk(side_data: dict[str, Any], fulls: list[dict[str, Any]]) -> list[Result]:
-    """Runs of one group (its scenario ``side_data``; the runs' drawn scenarios ``fulls``, the last repeated
-    to fill the chunk) as one vmapped compiled loop: the `Result` of each."""
+@lru_cache(maxsize=8)
+def _restarts(restart: Callable) -> Callable:
+    """``restart`` mapped over a batch of poses, jitted (once per controller kind)."""
+    return jax.jit(jax.vmap(restart, (None, 0)))
+
+
+def _plant(side: Scenario, member: dict[str, Any]) -> tuple[Any, Any]:
+    """A run's robot and disturbance: ``side``'s with the member's (already checked) draws."""
+    robot = side.robot.model_copy(update=member["robot"])
+    return robot, side.simulation.disturbance.model_copy(update=member["disturbance"])
+
+
+def _chunk(side_data: dict[str, Any], members: list[dict[str, Any]]) -> list[Result]:
+    """Runs of one group (its scenario ``side_data``; each run's start and plant, `_member`, the last
+    repeated to fill the chunk) as one vmapped compiled loop: the `Result` of each."""
     side, planned, controller = _prepared(_key(side_data))
-    members = [load_scenario(full) for full in fulls]
     sim, reference = side.simulation, planned.reference
-    poses = [np.asarray(full.initial_pose, dtype=float) for full in members]
-    offers = [controller.compiled(controller.reset(reference, pose.copy())) for pose in poses]
-    pure = offers[0]
-    stack = lambda *leaves: jnp.stack([jnp.asarray(a) for a in leaves])  # noqa: E731
-    carry = jax.tree.map(stack, *(o.carry for o in offers))
-    params = jax.tree.map(stack, *(PlantParams.of(full.robot, full.simulation.disturbance) for full in members))
-    state = jnp.asarray(np.stack([np.concatenate([p, [0.0, 0.0]]) for p in poses]))
+    plants = [_plant(side, m) for m in members]
+    poses = jnp.asarray([m["pose"] for m in members], dtype=jnp.float64)
+    pure = controller.compiled(controller.reset(reference, np.asarray(members[0]["pose"])))
+    if pure.restart is not None:  # every run's carry from the first's, in one call
+        carry = _restarts(pure.restart)(pure.carry, poses)
+    else:
+        starts = [controller.compiled(controller.reset(reference, np.asarray(m["pose"]))).carry for m in members]
+        carry = jax.tree.map(lambda *leaves: jnp.stack([jnp.asarray(a) for a in leaves]), *starts)
+    params = PlantParams(*(jnp.asarray(column) for column in zip(*(PlantParams.of(*p) for p in plants), strict=True)))
+    state = jnp.concatenate([poses, jnp.zeros((len(members), 2))], axis=1)
     statics = (sim.sample_time, sim.integrator, sim.substeps, side.robot.limit_wheel_speed)
     scan = chunk_scan(parametric_step(*statics), pure.step, sim.sample_time, CHUNK)
     program = programs.compiled(
@@ -214,7 +263,7 @@ def _chunk(side_data: dict[str, Any], fulls: list[dict[str, Any]]) -> list[Resul
     states, taus, raw = jax.tree.map(lambda *a: np.concatenate(a, axis=1)[:, :K], *rows)
     step_seconds = np.full(K, seconds / (K * len(members)))
     results = []
-    for lane, full in enumerate(members):
+    for lane, (robot, _) in enumerate(plants):
         try:
             check_torques(taus[lane], sim.sample_time)
         except CnpcError as exc:
@@ -223,7 +272,7 @@ def _chunk(side_data: dict[str, Any], fulls: list[dict[str, Any]]) -> list[Resul
         info = {k: np.asarray(v, dtype=float) for k, v in pure.rows(jax.tree.map(itemgetter(lane), raw)).items()}
         result = RunResult(
             reference=reference, pose=states[lane, :, :3], speeds=states[lane, :, 3:], torques=taus[lane],
-            step_seconds=step_seconds, info=info, robot=full.robot, controller=controller.name,
+            step_seconds=step_seconds, info=info, robot=robot, controller=controller.name,
             obstacles=side.obstacle_shapes(), plan=planned if planned.detours else None,
         )  # fmt: skip
         results.append(_ended(result))
@@ -237,15 +286,16 @@ def _ended(result: RunResult) -> Result:
     return "diverged" if late is not None and late > DIVERGED else "ok", None, metrics, np.array(result.pose[:, :2])
 
 
-def _one(side_data: dict[str, Any], full: dict[str, Any]) -> list[Result]:
+def _one(side_data: dict[str, Any], member: dict[str, Any]) -> list[Result]:
     """One run of a group whose controller has no compiled step: the group's controller on the drawn plant."""
-    from cnpc.pipeline import build_plant
+    from cnpc.robot import Plant
     from cnpc.simulate import simulate
 
     try:
         side, planned, controller = _prepared(_key(side_data))
-        drawn = load_scenario(full)
-        result = simulate(build_plant(drawn), controller, planned.reference, drawn.initial_pose,
+        sim = side.simulation
+        plant = Plant(*_plant(side, member), sim.sample_time, sim.integrator, sim.substeps)
+        result = simulate(plant, controller, planned.reference, np.asarray(member["pose"]),
                           obstacles=side.obstacle_shapes())  # fmt: skip
         return [_ended(result)]
     except CnpcError as exc:

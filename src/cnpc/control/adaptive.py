@@ -412,7 +412,7 @@ class PredictiveController:
         cfg = state["cfg"]
         return Compiled(
             predictive.step_function(cfg.shape()), (cfg.values(), state["track"]), state["state"],
-            partial(self.flatten, cfg),
+            partial(self.flatten, cfg), restart,
         )  # fmt: skip
 
     def flatten(self, cfg: predictive.Config, raw: dict) -> dict[str, np.ndarray]:
@@ -438,3 +438,10 @@ class PredictiveController:
             info["dk_x"], info["dk_y"], info["dk_theta"] = np.moveaxis(p, -1, 0)
             info["lyapunov"] = methods.lyapunov(np.asarray(raw["error"]), gains[..., 1])
         return info
+
+
+def restart(state: predictive.State, pose: Any) -> predictive.State:
+    """The carry of `PredictiveController.compiled` for a run from ``pose`` (`cnpc.control.base.Compiled`):
+    `reset`'s state with the pose history at ``pose`` (nothing else of it depends on the start)."""
+    q0 = jnp.asarray(pose, dtype=jnp.float64)
+    return state._replace(q_prev2=q0, q_prev=q0)

@@ -56,13 +56,17 @@ class Compiled(NamedTuple):
     leaf with a leading axis K) into the flat arrays that `step`'s info would have given, one (K,) array
     a key.  ``step`` must be the same object for the same configuration (jit caches on it); ``args`` are
     what it reads and never changes (the numbers of its settings, the reference), ``carry`` its initial
-    state: both pytrees, passed as arguments, so new values do not recompile.
+    state: both pytrees, passed as arguments, so new values do not recompile.  ``restart(carry, pose)``,
+    where given, is the pure map to the carry `reset` gives for another initial pose (the robot at rest
+    there): a batch of runs from many starts (`cnpc.batch`) builds all their carries from one, without
+    a `reset` a run.
     """
 
     step: Callable[..., tuple[Any, Any, Any]]
     args: Any
     carry: Any
     rows: Callable[[Any], dict[str, np.ndarray]]
+    restart: Callable[[Any, Any], Any] | None = None
 
 
 def robot_frame_error(reference_pose: np.ndarray, pose: np.ndarray) -> np.ndarray:

@@ -212,4 +212,9 @@ class KanayamaController:
         ahead = np.minimum(np.arange(ref.samples) + 1, ref.samples - 1)  # `Reference.window(k, 1)[-1]`
         args = tuple(jnp.asarray(a, dtype=jnp.float64) for a in (ref.pose, ref.v[ahead], ref.w[ahead], self.gains))
         carry = (jnp.asarray(state.last_pose), jnp.asarray(state.last_torques), jnp.asarray(state.started))
-        return Compiled(step_function(self.robot, self.sample_time), args, carry, dict)
+        return Compiled(step_function(self.robot, self.sample_time), args, carry, dict, restart)
+
+
+def restart(carry: tuple, pose: Any) -> tuple:
+    """The carry of `KanayamaController.compiled` for a run from ``pose`` (`cnpc.control.base.Compiled`)."""
+    return (jnp.asarray(pose, dtype=jnp.float64), carry[1], carry[2])
