@@ -429,3 +429,38 @@ def test_the_thesis_pid_gradient_reads_the_errors_as_constants_5_155(identifier)
         expected = np.zeros((2, 9))
         expected[0, 0:3], expected[0, 3:6], expected[1, 6:9] = du[0], du[1], du[2]
         np.testing.assert_allclose(J[i], expected, rtol=1e-9, atol=1e-12)
+
+
+def _leaked(identifier, leak, tmp_path, monkeypatch):
+    monkeypatch.setenv("CNPC_CACHE_DIR", str(tmp_path))
+    scenario, ctrl = _controller(identifier, "neural", samples=14, feedforward={"leak": leak})
+    st = ctrl.reset(scenario.reference(), scenario.initial_pose)
+    pose = np.asarray(scenario.initial_pose)
+    for i in range(3):
+        st = {**st, "state": ctrl.step(st, pose + 0.01 * i, i)[0]["state"]}
+    return st["state"]
+
+
+def test_the_feedforward_networks_leakage_is_sigma_modification(identifier, tmp_path, monkeypatch):
+    """σ = 1 returns the on-line weights to the off-line ones every sample; σ = 0 leaves the on-line step alone,
+    and the off-line network is carried unchanged (w ← w + σ (w₀ − w); FeedforwardSettings.leak)."""
+    full, none = (_leaked(identifier, leak, tmp_path, monkeypatch) for leak in (1.0, 0.0))
+    for a, b in zip(jax.tree.leaves(full.ff.params), jax.tree.leaves(full.ff_offline.params), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=1e-15)
+    moved = [np.abs(np.asarray(a) - np.asarray(b)).max() for a, b in
+             zip(jax.tree.leaves(none.ff.params), jax.tree.leaves(none.ff_offline.params), strict=True)]  # fmt: skip
+    assert max(moved) > 1e-6
+    for a, b in zip(jax.tree.leaves(full.ff_offline), jax.tree.leaves(none.ff_offline), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_the_pid_leaks_by_default_and_a_partial_feedforward_table_keeps_it():
+    """pid's feedforward leaks at PID_LEAK unless its table names ``leak``; the other methodologies do not leak."""
+    from cnpc.control.adaptive import PID_LEAK
+    from cnpc.scenario import load_scenario
+
+    leak = lambda *sets: load_scenario(None, list(sets)).controller.feedforward.leak  # noqa: E731
+    assert leak("controller.kind=pid") == PID_LEAK == 0.003
+    assert leak("controller.kind=pid", "controller.feedforward.online_rate=0.005") == PID_LEAK
+    assert leak("controller.kind=pid", "controller.feedforward.leak=0") == 0
+    assert leak() == leak("controller.kind=inverse-dynamics") == 0

@@ -14,7 +14,7 @@ from functools import partial
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from cnpc._jax import default_cache_dir, jax, jnp
 from cnpc.control import feedforward as ffw
@@ -178,6 +178,10 @@ class NeuralSettings(PredictiveSettings):
     kind: Literal["neural"] = "neural"
 
 
+PID_LEAK = 0.003
+"""The self-tuning PID's default ``feedforward.leak`` (σ-modification; docs/thesis.md, D22a)."""
+
+
 class PidSettings(PredictiveSettings):
     """Self-tuning nonlinear PID neural feedback (§5.3.2.2).
 
@@ -209,9 +213,21 @@ class PidSettings(PredictiveSettings):
         default), or a set for each horizon step, 9N values, as (5.147–5.204)
         write Kp′(k … k+N−1) (the thesis's); the first step's set is applied
         and logged.
+    feedforward : FeedforwardSettings
+        As for every methodology, but with ``leak`` 0.003: over a long run the
+        PID's feedforward network drifted and the robot left the path at lap 11
+        of the soak without it (docs/thesis.md, D22a).
     """
 
     kind: Literal["pid"] = "pid"
+    feedforward: ffw.FeedforwardSettings = Field(default_factory=lambda: ffw.FeedforwardSettings(leak=PID_LEAK))
+
+    @field_validator("feedforward", mode="before")
+    @classmethod
+    def _pid_leak(cls, value: Any) -> Any:
+        """A ``[controller.feedforward]`` table that does not name ``leak`` gets the PID's default, not 0."""
+        return {**value, "leak": PID_LEAK} if isinstance(value, dict) and "leak" not in value else value
+
     anchor: float | None = Field(None, ge=0, le=1e6)
     error_scale: tuple[float, ...] = Field((1.0, 1.0, 1.0), min_length=3, max_length=3)
     initial_gains: tuple[float, ...] = Field((1.0, 0.1, 0.2), min_length=3, max_length=3)
@@ -347,6 +363,7 @@ class PredictiveController:
             online_rate=s.online_rate if s.predictor == "identifier" else 0.0,
             ff_online_rate=s.feedforward.online_rate,
             ff_online=s.feedforward.online,
+            ff_leak=s.feedforward.leak if s.feedforward.online == "reference" else 0.0,
             max_torque=self.robot.max_torque,
             robot=self.robot,
             ts=self.sample_time,
@@ -396,6 +413,7 @@ class PredictiveController:
             ff_prev2=jnp.zeros(2),
             p=jnp.asarray(cfg.method.initial()),
             e_prev=jnp.zeros(3),
+            ff_offline=ff,
         )
         track = predictive.pad_track(reference, self.robot, cfg.horizon + cfg.coast + 2)
         return {"state": state, "track": track, "step": predictive.compiled_step(cfg), "cfg": cfg}

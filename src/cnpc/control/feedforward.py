@@ -79,6 +79,16 @@ class FeedforwardSettings(Settings):
         for the torques applied, a plain gradient step, as §5.3.1 says the
         weights are updated after each sample "to minimise the error between
         q and q_m" with the chain of (5.20, 5.28).
+    leak : float
+        σ of the ``"reference"`` step's leakage (σ-modification): after each
+        on-line step the weights move this fraction of the way back to the
+        off-line ones, ``w ← w + σ (w₀ − w)`` (0: none, the default; in
+        [0, 1]).  ``pid`` defaults to 0.003 (a time constant of 333 samples):
+        without it its on-line network, whose previous output is one of its
+        inputs, drifted over a long run, its torque at one point of the
+        lemniscate moving by 0.09 N m over 15 laps, and the robot then left the
+        path (docs/thesis.md, D22a).  ``neural`` and ``inverse-dynamics`` hold
+        their soaks without it.  The ``"thesis"`` step is left as written.
     seed : int
         Seed of the initial weights.
     """
@@ -88,6 +98,7 @@ class FeedforwardSettings(Settings):
     indirect_iterations: int = Field(20, ge=0, le=10_000)
     online_rate: float = Field(0.01, ge=0, lt=2)
     online: Literal["reference", "thesis"] = "reference"
+    leak: float = Field(0.0, ge=0, le=1)
     seed: int = Field(0, ge=0, le=2**31 - 2)
 
 

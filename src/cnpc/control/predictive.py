@@ -13,8 +13,9 @@ Each sample k, from the measured pose q(k):
    ``τ = sat(τ_ref + τ_fb)`` (5.51–5.52); the cost is minimised over the
    methodology's decision vector p by `cnpc.control.optimiser`.
 4. **Apply** the first torque pair (receding horizon; docs/thesis.md, D23) and adapt the
-   feedforward network (5.25–5.28; `cnpc.control.feedforward.online_update`, or the thesis's
-   `thesis_update` on the error between q(k) and the identifier's q_m(k)).
+   feedforward network (5.25–5.28; `cnpc.control.feedforward.online_update`, its weights then leaking
+   back towards the off-line ones by ``ff_leak``, or the thesis's `thesis_update` on the error between
+   q(k) and the identifier's q_m(k)).
 
 The cost
 --------
@@ -119,6 +120,7 @@ class State(NamedTuple):
     ff_prev2: jnp.ndarray  # τ_ref(k−2)
     p: jnp.ndarray  # the warm start of the decision vector
     e_prev: jnp.ndarray  # the robot-frame error at k−1 (the PID's memory)
+    ff_offline: ffw.Feedforward  # the feedforward network as trained off-line (what its leakage returns to)
 
 
 @dataclass(frozen=True)
@@ -152,6 +154,7 @@ class Config:
     limits: SpeedLimits | None = None  # the wheel-speed governor (None: no limit in the problem)
     terminal_weight: float = 0.0  # W_T of the terminal cost (the Lyapunov function 5.217 at the horizon's end)
     terminal_ky: float = 25.0  # the k_y of that function (1/m²)
+    ff_leak: float = 0.0  # σ of the feedforward network's on-line leakage towards its off-line weights
 
     def values(self) -> Values:
         """The numbers of this configuration that the compiled step takes as an argument (`Values`)."""
@@ -194,6 +197,7 @@ class Values(NamedTuple):
     envelope_weight: Any
     terminal_weight: Any
     terminal_ky: Any
+    ff_leak: Any
 
 
 def _thesis_step(cfg: Config, pparams, s, qp, q, tp, tau):
@@ -392,10 +396,13 @@ def step(
             cfg.predictor, prob.pparams, prob.recurrent, state.ff, window, jnp.asarray(num.error_scale), cfg.robot,
             cfg.ts, num.ff_online_rate,
         )  # fmt: skip
+        if cfg.ff_leak > 0:  # σ-modification: the on-line weights leak back towards the off-line ones
+            params = jax.tree.map(lambda w, w0: w + num.ff_leak * (w0 - w), ff.params, state.ff_offline.params)
+            ff = ff._replace(params=params)
     e_now = frame_error(ref[0], pose)
     new = State(
         prob.pparams, prob.recurrent, prob.q_prev, pose, state.tau_prev, tau, ff, tau_ff[0], state.ff_prev,
-        cfg.method.shift(sol.p), e_now,
+        cfg.method.shift(sol.p), e_now, state.ff_offline,
     )  # fmt: skip
     starts = jnp.vstack([pose[None], poses[:-1]])
     speeds = mean_speeds(starts, poses, cfg.ts, jnp)
