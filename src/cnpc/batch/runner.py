@@ -26,7 +26,7 @@ import numpy as np
 from cnpc import programs
 from cnpc._jax import jax, jnp
 from cnpc.batch.draws import PLANT_KEYS, POSE_KEY, Vary, draws, setting
-from cnpc.errors import CnpcError
+from cnpc.errors import CnpcError, ScenarioError
 from cnpc.record import RunResult
 from cnpc.robot import PlantParams, parametric_step
 from cnpc.scenario import Scenario, load_scenario, parse_override
@@ -156,9 +156,10 @@ def _member(side: Scenario, drawn: dict[str, Any], data: dict[str, Any], own: tu
         RobotParams.model_validate({**side.robot.model_dump(), **robot})
         Disturbance.model_validate({**side.simulation.disturbance.model_dump(), **disturbance})
         type(side.simulation).model_validate({**side.simulation.model_dump(), "initial_pose": pose})
-    except ValidationError:
+    except ValidationError as exc:
         load_scenario(data, [*own, *(setting(k, v) for k, v in drawn.items())])  # raises the scenario's message
-        raise  # pragma: no cover - the scenario refuses what its parts refuse
+        problem = exc.errors()[0]  # not reached: the scenario refuses what its parts refuse
+        raise ScenarioError(f"{'.'.join(str(p) for p in problem['loc'])}: {problem['msg']}") from None
     return {"pose": [float(a) for a in pose], "robot": robot, "disturbance": disturbance}
 
 
