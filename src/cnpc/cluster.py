@@ -1,4 +1,5 @@
-"""Tasks on Ray: a local Ray with this machine's cores, or an existing cluster (``--ray [ADDRESS]``).
+"""Where many tasks run: a process pool on this machine (`pool_map`), or Ray (`ray_map`): a local Ray with
+this machine's cores, or an existing cluster (``--ray [ADDRESS]``); `run_tasks` picks one.
 
 Ray is an optional extra (``pip install 'cnpc[ray]'``); without it, asking for it is one line.  A task
 is a module-level function and its arguments, plain data, so it runs the same in a Ray worker as in
@@ -7,12 +8,17 @@ this process or a process-pool worker, and gives the same figures.
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import socket
 from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
 
 from cnpc.errors import CnpcError
+
+Tasks = list[tuple[Callable[..., Any], tuple]]
+"""Each task: a module-level function and its arguments."""
 
 
 class ClusterError(CnpcError):
@@ -65,11 +71,27 @@ def _probe(address: str) -> None:
         raise ClusterError(f"--ray {address[:80]}: cannot reach it ({type(exc).__name__}: {exc})") from None
 
 
-def ray_map(tasks: list[tuple[Callable[..., Any], tuple]], address: str | None) -> Iterator[Any]:
-    """Each ``function(*args)`` of ``tasks`` as a Ray task (one CPU each); their results in the tasks' order.
+def run_tasks(tasks: Tasks, workers: int | None = None, ray: str | None = None) -> Iterator[tuple[int, Any]]:
+    """``(index, function(*args))`` for each of ``tasks``: on Ray when ``ray`` is given (``""``: a local
+    Ray), else in a process pool of ``workers`` (default: one a core)."""
+    return ray_map(tasks, ray or None) if ray is not None else pool_map(tasks, workers)
 
-    The results are yielded in order as they come, so a progress bar moves while later tasks run.
-    """
+
+def pool_map(tasks: Tasks, workers: int | None = None) -> Iterator[tuple[int, Any]]:
+    """``(index, function(*args))`` for each of ``tasks``, as they finish, in a process pool of ``workers``
+    (default: one a core), each worker a fresh process (``spawn``: JAX is not fork-safe)."""
+    if not tasks:
+        return
+    workers = max(1, min(workers or os.cpu_count() or 1, len(tasks)))
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = {pool.submit(function, *args): i for i, (function, args) in enumerate(tasks)}
+        for future in as_completed(futures):
+            yield futures[future], future.result()
+
+
+def ray_map(tasks: Tasks, address: str | None) -> Iterator[tuple[int, Any]]:
+    """``(index, function(*args))`` for each of ``tasks`` as a Ray task (one CPU each), in the tasks' order
+    as they come, so a progress bar moves while later tasks run."""
     ray = start(address)
     remote: dict[Callable, Any] = {}
     refs = []
@@ -77,5 +99,5 @@ def ray_map(tasks: list[tuple[Callable[..., Any], tuple]], address: str | None) 
         if function not in remote:
             remote[function] = ray.remote(num_cpus=1)(function)
         refs.append(remote[function].remote(*args))
-    for ref in refs:
-        yield ray.get(ref)
+    for i, ref in enumerate(refs):
+        yield i, ray.get(ref)

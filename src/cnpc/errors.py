@@ -30,3 +30,9 @@ class PlantError(CnpcError, ValueError):
 
 class OutputError(CnpcError, OSError):
     """A results folder cannot be written or read."""
+
+
+def one_line(exc: BaseException) -> str:
+    """An unexpected exception as the one line a results row records: its type and its first line."""
+    text = str(exc)
+    return f"{type(exc).__name__}: {text.splitlines()[0] if text else ''}"[:300]

@@ -11,15 +11,12 @@ from __future__ import annotations
 
 import itertools
 import math
-import multiprocessing
-import os
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
 from cnpc.control.registry import KINDS, needs_identifier
-from cnpc.errors import CnpcError, ScenarioError
+from cnpc.errors import CnpcError, ScenarioError, one_line
 from cnpc.identify import load_or_train
 
 THESIS_TABLES = {
@@ -126,7 +123,7 @@ def run_job(job: Job) -> dict[str, Any]:
     except CnpcError as exc:
         row["error"] = str(exc)
     except Exception as exc:  # a failed run is a row of the table, never the end of the others
-        row["error"] = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"[:300]
+        row["error"] = one_line(exc)
     return row
 
 
@@ -190,26 +187,15 @@ def run_jobs(
     jobs: list[Job], workers: int | None = None, done: Callable[[int], None] | None = None, ray: str | None = None
 ) -> list[dict]:
     """Every job in a process pool of ``workers`` (default: one a core), or as Ray tasks when ``ray`` is
-    given (``""``: a local Ray with this machine's cores, else a cluster's address; `cnpc.cluster`);
-    rows in the jobs' order."""
-    if ray is not None:
-        from cnpc.cluster import ray_map
+    given (``""``: a local Ray with this machine's cores, else a cluster's address); `cnpc.cluster.run_tasks`.
+    Rows in the jobs' order."""
+    from cnpc.cluster import run_tasks
 
-        rows = []
-        for count, row in enumerate(ray_map([(run_job, (job,)) for job in jobs], ray or None), start=1):
-            rows.append(row)
-            if done is not None:
-                done(count)
-        return rows
-    workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
     rows: list[dict | None] = [None] * len(jobs)
-    context = multiprocessing.get_context("spawn")  # JAX is not fork-safe
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-        futures = {pool.submit(run_job, job): i for i, job in enumerate(jobs)}
-        for count, future in enumerate(as_completed(futures), start=1):
-            rows[futures[future]] = future.result()
-            if done is not None:
-                done(count)
+    for count, (i, row) in enumerate(run_tasks([(run_job, (job,)) for job in jobs], workers, ray), start=1):
+        rows[i] = row
+        if done is not None:
+            done(count)
     return [row for row in rows if row is not None]
 
 

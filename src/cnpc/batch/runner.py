@@ -10,11 +10,8 @@ from __future__ import annotations
 
 import json
 import math
-import multiprocessing
-import os
 import time
 from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from functools import lru_cache
 from operator import itemgetter
@@ -26,7 +23,7 @@ import numpy as np
 from cnpc import programs
 from cnpc._jax import jax, jnp
 from cnpc.batch.draws import PLANT_KEYS, POSE_KEY, Vary, draws, setting
-from cnpc.errors import CnpcError, ScenarioError
+from cnpc.errors import CnpcError, ScenarioError, one_line
 from cnpc.record import RunResult
 from cnpc.robot import PlantParams, parametric_step
 from cnpc.scenario import Scenario, load_scenario, parse_override
@@ -188,23 +185,15 @@ def _tasks(side: Scenario, members: list[tuple[Outcome, dict[str, Any]]], lanes:
 
 
 def _execute(tasks: list[Task], workers: int | None, ray: str | None) -> Iterator[tuple[Task, list[Result]]]:
-    """Each task with its results, as they finish: on Ray, or the compiled chunks here and the rest in a pool."""
-    if ray is not None:
-        from cnpc.cluster import ray_map
+    """Each task with its results, as they finish: every one on Ray, or the compiled chunks here (each is
+    already a batch) and the single runs in a process pool (`cnpc.cluster.run_tasks`)."""
+    from cnpc.cluster import run_tasks
 
-        yield from zip(tasks, ray_map([(t.function, t.args) for t in tasks], ray or None), strict=True)
-        return
-    for task in (t for t in tasks if t.compiled):
+    for task in (t for t in tasks if t.compiled and ray is None):
         yield task, task.function(*task.args)
-    single = [t for t in tasks if not t.compiled]
-    if not single:
-        return
-    context = multiprocessing.get_context("spawn")  # JAX is not fork-safe
-    with ProcessPoolExecutor(max_workers=max(1, min(workers or os.cpu_count() or 1, len(single))),
-                             mp_context=context) as pool:  # fmt: skip
-        futures = {pool.submit(t.function, *t.args): t for t in single}
-        for future in as_completed(futures):
-            yield futures[future], future.result()
+    away = [t for t in tasks if not (t.compiled and ray is None)]
+    for i, results in run_tasks([(t.function, t.args) for t in away], workers, ray):
+        yield away[i], results
 
 
 def _key(data: dict[str, Any]) -> str:
@@ -263,7 +252,7 @@ def _chunk(side_data: dict[str, Any], members: list[dict[str, Any]]) -> list[Res
         seconds += time.perf_counter() - clock
     states, taus, raw = jax.tree.map(lambda *a: np.concatenate(a, axis=1)[:, :K], *rows)
     step_seconds = np.full(K, seconds / (K * len(members)))
-    results = []
+    results, obstacles, plan = [], side.obstacle_shapes(), planned if planned.detours else None
     for lane, (robot, _) in enumerate(plants):
         try:
             check_torques(taus[lane], sim.sample_time)
@@ -274,7 +263,7 @@ def _chunk(side_data: dict[str, Any], members: list[dict[str, Any]]) -> list[Res
         result = RunResult(
             reference=reference, pose=states[lane, :, :3], speeds=states[lane, :, 3:], torques=taus[lane],
             step_seconds=step_seconds, info=info, robot=robot, controller=controller.name,
-            obstacles=side.obstacle_shapes(), plan=planned if planned.detours else None,
+            obstacles=obstacles, plan=plan,
         )  # fmt: skip
         results.append(_ended(result))
     return results
@@ -302,4 +291,4 @@ def _one(side_data: dict[str, Any], member: dict[str, Any]) -> list[Result]:
     except CnpcError as exc:
         return [("failed", str(exc), None, None)]
     except Exception as exc:  # a failed run is a row, never the end of the batch
-        return [("failed", f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"[:300], None, None)]
+        return [("failed", one_line(exc), None, None)]
