@@ -19,10 +19,14 @@ import time
 
 import numpy as np
 
+from cnpc._jax import use_float64
 from cnpc.batch import Vary, draws, run_batch
+from cnpc.metrics import compute_metrics
 from cnpc.pipeline import build_plant, build_scenario_controller, plan_scenario
 from cnpc.scenario import load_scenario
 from cnpc.simulate import simulate
+
+use_float64()  # the script calls cnpc's internals directly (`cnpc._jax`)
 
 VARY = ["robot.mass=mismatch:0.2", "simulation.initial_pose=box:0.05,0.05,0.1"]
 
@@ -34,7 +38,7 @@ def one_by_one(source: str, overrides: list[str], varies: list[Vary], runs: int)
     for drawn in draws(base, varies, runs, 0):
         pose = drawn["simulation.initial_pose"]
         plant = build_plant(load_scenario(source, [*overrides, f"robot.mass={drawn['robot.mass']!r}"]))
-        m = simulate(plant, controller, reference, np.array(pose)).metrics["mse"]
+        m = compute_metrics(simulate(plant, controller, reference, np.array(pose)))["mse"]
         out.append(m["x"] + m["y"])
     return out
 

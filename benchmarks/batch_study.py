@@ -20,7 +20,10 @@ import time
 
 import numpy as np
 
+from cnpc._jax import use_float64
 from cnpc.batch import Vary, run_batch
+
+use_float64()  # the script calls cnpc's internals directly (`cnpc._jax`)
 
 VARY = ["simulation.initial_pose=box:0.1,0.1,0.3", "robot.mass=mismatch:0.3"]
 

@@ -5,6 +5,10 @@ from pathlib import Path
 
 import pytest
 
+from cnpc._jax import use_float64
+
+use_float64()  # the benchmarks call cnpc's internals directly (`cnpc._jax`)
+
 
 @pytest.fixture(autouse=True)
 def _repository_root():

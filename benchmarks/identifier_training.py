@@ -18,9 +18,12 @@ import argparse
 import statistics
 import time
 
+from cnpc._jax import use_float64
 from cnpc.identify import train
 from cnpc.pipeline import identifier_plant
 from cnpc.scenario import load_scenario
+
+use_float64()  # the script calls cnpc's internals directly (`cnpc._jax`)
 
 GATES = {"0-0.3": (0.015, 0.035), "1-2": (0.04, 0.10)}
 ONE_STEP_GATE = 4e-5

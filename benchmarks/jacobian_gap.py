@@ -13,10 +13,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from cnpc._jax import jnp
+from cnpc._jax import jnp, use_float64
 from cnpc.identify import IdentifierSettings, train
 from cnpc.nn import posture
 from cnpc.robot import Disturbance, Plant, RobotParams
+
+use_float64()  # the script calls cnpc's internals directly (`cnpc._jax`)
 
 
 def main() -> None:

@@ -1,7 +1,7 @@
 """One NMPC step at N = 5 and N = 10 beside Kanayama's, measured in the same run of this script.
 
 Each controller tracks the three thesis cases (disturbance on); every step of
-every run is timed by the closed loop (`RunResult.step_seconds`), after one
+every run is timed by the closed loop (`Record.step_seconds`), after one
 warm-up run of each.  The build of the IPOPT problem is timed apart.  Prints
 the median and p95 of a step and the ratio to Kanayama's median.
 
@@ -15,7 +15,10 @@ import time
 import numpy as np
 
 import cnpc
+from cnpc._jax import use_float64
 from cnpc.control.registry import build_controller
+
+use_float64()  # the script calls cnpc's internals directly (`cnpc._jax`)
 
 CASES = ("lemniscate", "circle", "square")
 SETUPS = {

@@ -17,10 +17,14 @@ import time
 import numpy as np
 
 import cnpc
+from cnpc._jax import use_float64
 from cnpc.control.registry import build_controller, needs_identifier
 from cnpc.identify import load_or_train
+from cnpc.metrics import compute_metrics
 from cnpc.pipeline import build_plant, identifier_plant
 from cnpc.simulate import simulate
+
+use_float64()  # the script calls cnpc's internals directly (`cnpc._jax`)
 
 
 def main(case: str, kind: str, *overrides: str) -> None:
@@ -37,7 +41,7 @@ def main(case: str, kind: str, *overrides: str) -> None:
         start = time.perf_counter()
         result = simulate(plant, ctrl, ref, scenario.initial_pose)
         walls.append(time.perf_counter() - start)
-    mse = result.metrics["mse"]
+    mse = compute_metrics(result)["mse"]
     print(
         f"{' '.join([case, kind, *overrides])}: median {1e3 * np.median(walls):.1f} ms, min {1e3 * min(walls):.1f} ms "
         f"a {ref.samples}-sample run; position MSE x + y {mse['x'] + mse['y']:.4g}"

@@ -31,6 +31,9 @@ from pathlib import Path
 import numpy as np
 
 import cnpc
+from cnpc._jax import use_float64
+
+use_float64()  # the script calls cnpc's internals directly (`cnpc._jax`)
 
 KINDS = ("neural", "pid", "inverse-dynamics")
 LEMNISCATE = Path(__file__).parents[1] / "examples" / "lemniscate.toml"

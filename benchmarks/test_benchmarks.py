@@ -191,12 +191,21 @@ def test_identifier_training(benchmark, plant_for_identifier, settings):
     benchmark.pedantic(train, args=(plant_for_identifier, s, 0), rounds=2, iterations=1)
 
 
-def test_online_update_and_jacobians(benchmark, plant_for_identifier):
-    from cnpc.identify import IdentifierSettings, OnlineLearner, train
+def test_online_update(benchmark, plant_for_identifier):
+    """The loop's on-line identifier update (`IdentifierPredictor.learn`), jitted, one pattern."""
+    from cnpc._jax import jax, jnp
+    from cnpc.control.predictor import IdentifierPredictor
+    from cnpc.identify import IdentifierSettings, train
 
     fast = IdentifierSettings(train_samples=200, test_samples=50, series_epochs=20, parallel_epochs=2, restarts=1)
     ident, _, data = train(plant_for_identifier, fast, 0)
-    history = np.concatenate([a[10] for a in data["test"].arrays()])
-    learner = OnlineLearner(ident, 0.01)
-    params, state = learner.pack(ident.model, ident.initial_state())
-    benchmark(learner.step, params, state, history)
+    predictor = IdentifierPredictor(ident.form, ident.sample_time)
+    args = [jnp.asarray(a[10]) for a in data["test"].arrays()]
+    learn = jax.jit(predictor.learn)
+    s = predictor.init_state(ident.model)
+
+    def update():
+        return jax.block_until_ready(learn(ident.model, s, *args, 0.01))
+
+    update()
+    benchmark(update)

@@ -14,6 +14,9 @@ import itertools
 import math
 
 from cnpc import load_scenario, run
+from cnpc._jax import use_float64
+
+use_float64()  # the script calls cnpc's internals directly (`cnpc._jax`)
 
 CASES = {
     "lemniscate": (2.2e-4, 6.0e-4, 4.7e-3),

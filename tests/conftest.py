@@ -13,6 +13,13 @@ from hypothesis import settings
 # No on-disk XLA cache for the suite and its CLI subprocesses (see cnpc._jax): set before cnpc is imported.
 os.environ["CNPC_JAX_CACHE"] = "0"
 
+# The tests call cnpc's internals (networks, optimisers, steps) directly, outside the public entry points
+# that switch JAX's 64-bit mode on for themselves (`cnpc._jax.float64`): the suite asks for it globally.
+# Its CLI subprocesses do not, and tests/test_x64.py checks that the public paths need no global setting.
+from cnpc._jax import use_float64
+
+use_float64()
+
 settings.register_profile("cnpc", derandomize=True, deadline=None, print_blob=True)
 settings.load_profile("cnpc")
 

@@ -11,9 +11,10 @@ from cnpc.control import (
     KanayamaController,
     KanayamaSettings,
     build_controller,
-    inverse_dynamics,
     robot_frame_error,
 )
+from cnpc.control.base import speed_estimate
+from cnpc.control.kanayama import torque_stage
 from cnpc.pipeline import build_plant
 from cnpc.robot import Disturbance, Plant, RobotParams
 from cnpc.scenario import load_scenario
@@ -109,13 +110,13 @@ def test_kanayama_law_by_hand():
 def test_inverse_dynamics_reaches_the_target_in_one_sample():
     plant = Plant(ROBOT, Disturbance(amplitude=0.0), 0.5)
     state = plant.initial_state([0, 0, 0], [0.05, 0.1])
-    tau, saturated = inverse_dynamics(state[3:], [0.08, 0.3], ROBOT, 0.5)
+    tau, saturated = torque_stage(state[3:], [0.08, 0.3], ROBOT, 0.5)
     assert not saturated
     np.testing.assert_allclose(plant.step(state, tau, 0.0)[3:], [0.08, 0.3], atol=1e-12)
 
 
 def test_inverse_dynamics_saturates_each_wheel():
-    tau, saturated = inverse_dynamics([0.0, 0.0], [0.0, 5.0], ROBOT, 0.5)
+    tau, saturated = torque_stage([0.0, 0.0], [0.0, 5.0], ROBOT, 0.5)
     assert saturated
     np.testing.assert_allclose(np.abs(tau), ROBOT.max_torque)
     assert tau[0] > 0 > tau[1]  # counter-clockwise: right wheel forward
@@ -128,8 +129,9 @@ def test_speed_estimate_is_exact_without_disturbance():
     state = plant.initial_state(ref.pose[0])
     cstate = ctrl.reset(ref, state[:3])
     for k in range(6):
-        estimate = ctrl.estimate_speeds(cstate, state[:3])
-        np.testing.assert_allclose(estimate, state[3:], atol=2e-3)
+        if cstate.started:
+            estimate = speed_estimate(cstate.last_pose, state[:3], cstate.last_torques, ROBOT, 0.5)
+            np.testing.assert_allclose(estimate, state[3:], atol=2e-3)
         cstate, tau, _ = ctrl.step(cstate, state[:3], k)
         state = plant.step(state, tau, k * 0.5)
 

@@ -18,7 +18,6 @@ from cnpc.identify import (
     evaluate,
     initial_model,
     load_or_train,
-    online_step,
     select_size,
     train,
 )
@@ -303,39 +302,25 @@ def test_cache_trains_once_and_never_overwrites_a_corrupt_entry(tmp_path, monkey
     assert files[0].read_bytes() == b"garbage"
 
 
-def test_online_step_learns_from_the_new_sample(trained):
+def test_the_loops_online_update_learns_from_the_new_sample(trained):
+    """The one on-line learner (`IdentifierPredictor.learn`, §4.4): one Appendix-D step on the new pattern
+    lowers that pattern's error, leaves the given model untouched, and the thesis's Jacobian (5.46-5.48)
+    of the updated model is still the exact one."""
+    from cnpc.control.predictor import IdentifierPredictor
+
     ident, _, data = trained
     pat: Patterns = data["test"]
     k = 20
     state = zero_state(ident.hidden)
     args = [jnp.asarray(a[k]) for a in pat.arrays()]
-    model, _, pred_before, j_thesis, j_exact = online_step(ident.form, 0.5, ident.model, state, *args, 0.05)
-    after, _, _ = posture.step(ident.form, 0.5, model, state, *args[:4])
+    before = np.asarray(ident.model.params.W).copy()
+    model, pred_before = IdentifierPredictor(ident.form, 0.5).learn(ident.model, tuple(state), *args, 0.05)
+    after, new_state, _ = posture.step(ident.form, 0.5, model, state, *args[:4])
     assert np.linalg.norm(after - args[4]) < np.linalg.norm(pred_before - args[4])
+    j_thesis = posture.thesis_jacobian(ident.form, 0.5, model, new_state, args[1], args[4], args[3], args[3])
+    j_exact = posture.exact_jacobian(ident.form, 0.5, model, new_state, args[1], args[4], args[3], args[3])
     np.testing.assert_allclose(j_thesis, j_exact, rtol=1e-9, atol=1e-12)
-    np.testing.assert_array_equal(np.asarray(ident.model.params.W), np.asarray(trained[0].model.params.W))
-
-
-@pytest.mark.parametrize("form", posture.FORMS.values(), ids=str)
-def test_numpy_online_learner_matches_the_jax_step(trained, form):
-    from cnpc.identify import OnlineLearner
-
-    ident, _, data = trained
-    if form is posture.THESIS:
-        ident = Identifier(posture.THESIS, random_model(posture.THESIS, 1), 0.5, RobotParams())
-    arrays = [a[20] for a in data["test"].arrays()]
-    state = ElmanState(jnp.full(ident.hidden, 0.1), jnp.full(ident.hidden, -0.2))
-    model, new_state, pred, j_t, j_e = online_step(ident.form, 0.5, ident.model, state, *map(jnp.asarray, arrays), 0.05)
-    learner = OnlineLearner(ident, 0.05)
-    params, np_state = learner.pack(ident.model, state)
-    p2, s2, pred2, j2 = learner.step(params, np_state, np.concatenate(arrays))
-    for a, b in zip(p2, model.params, strict=True):
-        np.testing.assert_allclose(a, np.asarray(b), rtol=1e-10, atol=1e-14)
-    for a, b in zip(s2, new_state, strict=True):
-        np.testing.assert_allclose(a, np.asarray(b), rtol=1e-12)
-    np.testing.assert_allclose(pred2, np.asarray(pred), rtol=1e-12)
-    np.testing.assert_allclose(j2, np.asarray(j_t), rtol=1e-9, atol=1e-14)
-    np.testing.assert_allclose(j2, np.asarray(j_e), rtol=1e-9, atol=1e-14)
+    np.testing.assert_array_equal(np.asarray(ident.model.params.W), before)
 
 
 def test_initial_model_normalises_with_the_training_data():

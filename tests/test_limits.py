@@ -10,8 +10,9 @@ import pytest
 import cnpc
 from cnpc._jax import jnp
 from cnpc.control import adaptive, predictive
+from cnpc.control.base import robot_frame_error
 from cnpc.control.limits import SpeedLimits
-from cnpc.control.methods import frame_error, lyapunov
+from cnpc.control.methods import lyapunov
 from cnpc.control.registry import build_controller
 from cnpc.identify import cache_path
 from cnpc.metrics import ringing
@@ -184,7 +185,7 @@ def test_the_terminal_cost_is_the_lyapunov_function_5_217_over_l2(kind):
     p = jnp.full(cfg.method.size(), 0.5)
     r, poses, _ = prob.rollout(p)
     r0, _, _ = predictive.problem(dataclasses.replace(cfg, terminal_weight=0.0), *args).rollout(p)
-    e = np.asarray(frame_error(prob.ref[-1], poses[-1]))
+    e = np.asarray(robot_frame_error(prob.ref[-1], poses[-1], jnp))
     v = lyapunov(e, 25.0)  # ½(e_x² + e_y²) + (1 − cos e_θ)/k_y
     assert v > 1e-3
     assert 0.5 * float(r @ r) - 0.5 * float(r0 @ r0) == pytest.approx(10.0 * v / 0.05**2, rel=1e-10)

@@ -111,4 +111,5 @@ def test_geometry_primitives():
     assert polygon_distance(a, b) == pytest.approx(0.0)  # corners touch
     assert polygons_overlap(a, box([0.9, 0.0], [1, 1]))
     assert polygon_distance(a, box([3, 4], [1, 1])) == pytest.approx(np.hypot(2, 3))
-    np.testing.assert_allclose(wrap_angle([np.pi, -np.pi, 2 * np.pi, 3 * np.pi / 2]), [np.pi, np.pi, 0, -np.pi / 2])
+    wrapped = wrap_angle([np.pi, -np.pi, 2 * np.pi, 3 * np.pi / 2])
+    np.testing.assert_allclose(wrapped, [np.pi, np.pi, 0, -np.pi / 2], atol=1e-15)

@@ -7,6 +7,7 @@ import pytest
 
 from cnpc._jax import jax, jnp
 from cnpc.control import adaptive, feedforward, methods, predictive
+from cnpc.control.base import robot_frame_error
 from cnpc.control.optimiser import gradient_steps, levenberg_marquardt
 from cnpc.control.registry import build_controller
 from cnpc.identify import Identifier, IdentifierSettings, train
@@ -214,7 +215,7 @@ def test_the_velocity_law_5_214_makes_5_217_decrease():
         x = np.r_[r[:2] - np.array([c * e[0] - s_ * e[1], s_ * e[0] + c * e[1]]), theta, r]
         values = []
         for _ in range(150):  # 3 s by RK4 steps of 20 ms
-            err = np.asarray(methods.frame_error(jnp.asarray(x[3:]), jnp.asarray(x[:3])))
+            err = np.asarray(robot_frame_error(jnp.asarray(x[3:]), jnp.asarray(x[:3]), jnp))
             values.append(float(methods.lyapunov(err, gains[1])))
             x = _rk4(rates, x, 0.02)
         np.testing.assert_allclose(values[0], methods.lyapunov(e, gains[1]), rtol=1e-9)
@@ -338,7 +339,7 @@ def test_feedforward_recursion_fits_the_inverse_dynamics_of_a_circle(identifier)
         feedforward.FeedforwardSettings(indirect_iterations=0),
     )  # fmt: skip
     taus = np.asarray(feedforward.sequence(ff, jnp.asarray(ref.pose), jnp.zeros(2)))
-    target = feedforward.inverse_dynamics_torques(ref.v, ref.w, ROBOT, 0.5)[:-1]
+    target = feedforward.reference_torques(ref.v, ref.w, ROBOT, 0.5)[:-1]
     assert np.abs(taus - target).max() < 0.01 * ROBOT.max_torque
     assert report["fit_cost"] < 1e-3
 
@@ -350,18 +351,34 @@ def identifier_predictor(identifier):
 
 
 def test_the_feedforward_network_is_cached_and_the_cache_is_exact(identifier, tmp_path, monkeypatch):
-    monkeypatch.setenv("CNPC_CACHE_DIR", str(tmp_path))
+    """The pipeline's preparation caches the network on disk; `reset` reads nothing (issue 19, item 5)."""
+    from cnpc.pipeline import prepare_feedforward
+
     scenario, ctrl = _controller(identifier, "neural", samples=14)
-    first = ctrl.reset(scenario.reference(), scenario.initial_pose)
-    assert "cached" not in ctrl.feedforward_report
-    again = ctrl.reset(scenario.reference(), scenario.initial_pose)
+    ref = scenario.reference()
+    ctrl.reset(ref, scenario.initial_pose)  # unprepared: trained in memory, nothing written
+    assert not (tmp_path / "feedforward").exists()
+    first = ctrl.reset(ref, scenario.initial_pose)
+    prepare_feedforward(ctrl, ref, tmp_path / "feedforward")  # written to the cache (the process's network)
+    (entry,) = (tmp_path / "feedforward").iterdir()
+    _, ctrl = _controller(identifier, "neural", samples=14)
+    prepare_feedforward(ctrl, ref, tmp_path / "feedforward")
     assert ctrl.feedforward_report["cached"] is True
+
+    def no_files(*args, **kwargs):
+        raise AssertionError("reset touched a file")
+
+    monkeypatch.setattr("builtins.open", no_files)
+    monkeypatch.setattr(np, "load", no_files)
+    again = ctrl.reset(ref, scenario.initial_pose)
+    monkeypatch.undo()
     for a, b in zip(jax.tree.leaves(first["state"].ff), jax.tree.leaves(again["state"].ff), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    (entry,) = (tmp_path / "feedforward").iterdir()
-    entry.write_bytes(b"damaged")  # a damaged entry is derived data: trained again, replaced
-    ctrl.reset(scenario.reference(), scenario.initial_pose)
+    entry.write_bytes(b"damaged")  # a damaged entry is derived data: made again, replaced
+    _, ctrl = _controller(identifier, "neural", samples=14)
+    prepare_feedforward(ctrl, ref, tmp_path / "feedforward")
     assert "cached" not in ctrl.feedforward_report
+    assert entry.read_bytes() != b"damaged"
 
 
 def test_the_track_carries_the_reference_on_at_its_last_speeds():
@@ -419,7 +436,7 @@ def test_the_thesis_pid_gradient_reads_the_errors_as_constants_5_155(identifier)
     J = np.asarray(jax.jacfwd(prob.residual)(p))[9:15].reshape(3, 2, 9)  # the torque rows, √R = 1
     pose = np.asarray(load_scenario({}).initial_pose)
     qs = [pose] + [np.asarray(q) for q in poses[:-1]]
-    errors = [np.asarray(methods.frame_error(prob.ref[i], jnp.asarray(qs[i]))) for i in range(3)]
+    errors = [np.asarray(robot_frame_error(prob.ref[i], jnp.asarray(qs[i]), jnp)) for i in range(3)]
     gains = np.asarray(p).reshape(3, 3)
     for i in range(3):
         e, e_prev = errors[i], errors[max(i - 1, 0)]

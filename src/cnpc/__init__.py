@@ -21,10 +21,11 @@ from typing import Any
 __version__ = "0.1.0"
 
 _HOMES = {
+    "cnpc._jax": ("use_compilation_cache",),
     "cnpc.errors": ("CnpcError", "OutputError", "PlantError", "ScenarioError", "TrajectoryError"),
     "cnpc.geometry": ("Obstacle",),
-    "cnpc.pipeline": ("build_plant", "export_boebot", "run"),
-    "cnpc.record": ("RunResult",),
+    "cnpc.pipeline": ("RunResult", "build_plant", "export_boebot", "run"),
+    "cnpc.record": ("Record",),
     "cnpc.robot": ("Disturbance", "Plant", "RobotParams"),
     "cnpc.scenario": ("Scenario", "dump_scenario", "load_scenario"),
     "cnpc.simulate": ("simulate",),

@@ -1,18 +1,37 @@
-"""Import JAX with 64-bit floats, once, for every module of cnpc that uses it.
+"""JAX for every module of cnpc: 64-bit floats where cnpc computes, and nothing global at import.
 
 The identifier, the predictive optimiser and the plant integrate small
 differences of poses over many samples; single precision loses them, so cnpc
-runs JAX in double precision (docs/architecture.md, layer 0).  Modules import
-``jax`` and ``jnp`` from here instead of from JAX directly.
+computes in double precision (docs/architecture.md, layer 0).  Importing cnpc
+changes no setting of JAX: each public entry point that computes with JAX
+(`cnpc.run`, `cnpc.simulate`, `cnpc.Plant`'s methods, the identifier's
+training and loading, the controllers' ``reset``, ``step`` and ``compiled``,
+the batch runner and the workers of ``compare`` and ``sweep``) runs inside
+``jax.enable_x64(True)`` (`float64`), which restores the user's setting on
+return; JAX's compiled programs are keyed on that setting, so a user's own
+single-precision programs are untouched.  Code that calls cnpc's internals
+directly (the test suite, the benchmarks) asks for the global setting with
+`use_float64`.
+
+JAX's persistent compilation cache is switched on where it is asked for: by
+the ``cnpc`` command (`use_compilation_cache`, and in its pool and Ray
+workers), or by an API user calling ``cnpc.use_compilation_cache()``.
+
+Modules import ``jax`` and ``jnp`` from here instead of from JAX directly.
 """
 
 from __future__ import annotations
 
+import functools
 import os
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any, TypeVar
 
 import jax
 import jax.numpy as jnp
+
+F = TypeVar("F", bound=Callable[..., Any])
 
 
 def default_cache_dir() -> Path:
@@ -25,13 +44,37 @@ def default_cache_dir() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "cnpc"
 
 
-jax.config.update("jax_enable_x64", True)
-# Compiled programs are kept on disk beside the identifiers: a second run of a
-# scenario skips XLA's compilation of the controller step and the feedforward
-# training (measured: a 100-sample run from 9.8 s to 4.5 s).  ``CNPC_JAX_CACHE=0`` keeps them in memory only
-# (the test suite does: twice this session a full run aborted inside XLA's serialisation of an executable for
-# the on-disk cache, while other processes shared that cache).
-if os.environ.get("CNPC_JAX_CACHE", "1") != "0":
+def float64(function: F) -> F:
+    """``function`` run with JAX's 64-bit mode on (``jax.enable_x64(True)``), the caller's mode restored after."""
+
+    @functools.wraps(function)
+    def in_float64(*args: Any, **kwargs: Any) -> Any:
+        with jax.enable_x64(True):
+            return function(*args, **kwargs)
+
+    return in_float64  # type: ignore[return-value]
+
+
+def use_float64() -> None:
+    """Switch JAX's 64-bit mode on for the whole process, for code that calls cnpc's internals directly."""
+    jax.config.update("jax_enable_x64", True)
+
+
+_COMPILATION_CACHE = "CNPC_COMPILATION_CACHE"
+
+
+def use_compilation_cache() -> None:
+    """Keep JAX's compiled programs on disk beside the identifiers (``xla-lru/``), for this process and the
+    worker processes it starts.
+
+    A second run of a scenario then skips XLA's compilation of the controller step and the
+    feedforward training (measured: a 100-sample run from 9.8 s to 4.5 s).  ``CNPC_JAX_CACHE=0`` keeps
+    them in memory only (the test suite does: twice a full run aborted inside XLA's serialisation of an
+    executable for the on-disk cache while other processes shared it).  The ``cnpc`` command calls this.
+    """
+    if os.environ.get("CNPC_JAX_CACHE", "1") == "0":
+        return
+    os.environ[_COMPILATION_CACHE] = "1"  # inherited by the workers (`inherit_compilation_cache`)
     # ``xla-lru``, not the ``xla`` of the unbounded cache before it: the bounded cache reads an access-time file
     # beside every entry when it evicts, and one entry without one (all of an older ``xla``) failed every later
     # write with a warning.
@@ -42,4 +85,12 @@ if os.environ.get("CNPC_JAX_CACHE", "1") != "0":
     # once, and a half-written entry is read back.
     jax.config.update("jax_compilation_cache_max_size", 2 * 2**30)
 
-__all__ = ["jax", "jnp"]
+
+def inherit_compilation_cache() -> None:
+    """In a worker process: the compilation cache on disk if the process that started it had it on."""
+    if os.environ.get(_COMPILATION_CACHE) == "1":
+        use_compilation_cache()
+
+
+__all__ = ["default_cache_dir", "float64", "inherit_compilation_cache", "jax", "jnp", "use_compilation_cache",
+           "use_float64"]  # fmt: skip

@@ -401,6 +401,10 @@ def main(argv: list[str] | None = None) -> int:
             "show": _show,
             "export": _export,
         }
+        if args.command not in ("show", "export"):  # those compute nothing with JAX
+            from cnpc._jax import use_compilation_cache
+
+            use_compilation_cache()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             commands[args.command](args, console)

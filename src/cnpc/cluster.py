@@ -83,7 +83,8 @@ def pool_map(tasks: Tasks, workers: int | None = None) -> Iterator[tuple[int, An
     if not tasks:
         return
     workers = max(1, min(workers or os.cpu_count() or 1, len(tasks)))
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_worker_start) as pool:
         futures = {pool.submit(function, *args): i for i, (function, args) in enumerate(tasks)}
         for future in as_completed(futures):
             yield futures[future], future.result()
@@ -93,11 +94,20 @@ def ray_map(tasks: Tasks, address: str | None) -> Iterator[tuple[int, Any]]:
     """``(index, function(*args))`` for each of ``tasks`` as a Ray task (one CPU each), in the tasks' order
     as they come, so a progress bar moves while later tasks run."""
     ray = start(address)
-    remote: dict[Callable, Any] = {}
-    refs = []
-    for function, args in tasks:
-        if function not in remote:
-            remote[function] = ray.remote(num_cpus=1)(function)
-        refs.append(remote[function].remote(*args))
+    task = ray.remote(num_cpus=1)(_ray_task)
+    refs = [task.remote(function, *args) for function, args in tasks]
     for i, ref in enumerate(refs):
         yield i, ray.get(ref)
+
+
+def _worker_start() -> None:
+    """A worker's start: the compilation cache on disk if its parent had it (`cnpc._jax`)."""
+    from cnpc._jax import inherit_compilation_cache  # JAX only in the worker
+
+    inherit_compilation_cache()
+
+
+def _ray_task(function: Callable[..., Any], *args: Any) -> Any:
+    """One task in a Ray worker, started as a pool worker is."""
+    _worker_start()
+    return function(*args)

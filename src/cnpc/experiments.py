@@ -15,6 +15,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from cnpc._jax import float64
 from cnpc.control.registry import KINDS, needs_identifier
 from cnpc.errors import CnpcError, ScenarioError, one_line
 from cnpc.identify import load_or_train
@@ -109,6 +110,7 @@ def _inline_value(value: Any) -> str:
     return repr(value)
 
 
+@float64
 def run_job(job: Job) -> dict[str, Any]:
     """One job, in whatever process: its row (scenario name, controller settings, metrics) or its error."""
     from cnpc.pipeline import run

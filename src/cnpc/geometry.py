@@ -20,17 +20,20 @@ from cnpc.settings import Point, Settings
 MAX_VERTICES = 64
 
 
-def wrap_angle(angle: np.ndarray) -> np.ndarray:
-    """Wrap angles to (−π, π].
+def wrap_angle(angle: Any, xp: Any = np) -> Any:
+    """Wrap angles to (−π, π], NumPy or ``xp`` arrays (differentiable: the derivative is 1).
+
+    ``atan2(sin a, cos a)``, with −π, where atan2 gives it, taken to π: the one
+    statement of the wrap, for the robot-frame error of every controller and the metrics.
 
     Examples
     --------
     >>> float(wrap_angle(np.pi)), float(wrap_angle(-np.pi)), float(wrap_angle(3 * np.pi / 2))
     (3.141592653589793, 3.141592653589793, -1.5707963267948966)
     """
-    a = np.asarray(angle, dtype=float)
-    wrapped = np.mod(a + np.pi, 2.0 * np.pi) - np.pi
-    return np.where(wrapped == -np.pi, np.pi, wrapped)
+    a = xp.asarray(angle, dtype=float)
+    wrapped = xp.arctan2(xp.sin(a), xp.cos(a))
+    return xp.where(wrapped == -np.pi, np.pi, wrapped)
 
 
 def mean_speeds(q_prev: Any, q: Any, sample_time: float, xp: Any = np) -> Any:

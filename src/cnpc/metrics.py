@@ -18,7 +18,7 @@ import numpy as np
 from cnpc.geometry import Obstacle, footprint, polygon_distance, polygons_overlap, wrap_angle
 
 if TYPE_CHECKING:
-    from cnpc.record import RunResult
+    from cnpc.record import Record
     from cnpc.robot import RobotParams
 
 STEADY_AFTER_S = 10.0
@@ -65,7 +65,7 @@ def obstacle_metrics(
     return {"collisions": collisions, "min_clearance": float(clearance)}
 
 
-def speed_error_rms(result: RunResult) -> dict[str, float | None]:
+def speed_error_rms(result: Record) -> dict[str, float | None]:
     """RMS of v − v_r (m/s) and ω − w_r (rad/s) over t ≥ 10 s: the ringing the MSE at the samples hides.
 
     A robot that hops between sample points with period-2 speed ringing can
@@ -114,7 +114,7 @@ def ringing(speeds: np.ndarray, reference_v: np.ndarray) -> dict[str, float | in
     return {"linear": float(rms[0]), "angular": float(rms[1]), "reversals": reversals}
 
 
-def _replans(result: RunResult, errors: np.ndarray) -> list[dict[str, Any]]:
+def _replans(result: Record, errors: np.ndarray) -> list[dict[str, Any]]:
     """Each detour of the cognitive layer (Tables 6.1–6.3) with the MSE over its avoidance window."""
     if result.plan is None:
         return []
@@ -135,7 +135,7 @@ def _percentile_ms(seconds: np.ndarray, q: float) -> float:
     return float(np.percentile(seconds, q) * 1e3)
 
 
-def compute_metrics(result: RunResult) -> dict[str, Any]:
+def compute_metrics(result: Record) -> dict[str, Any]:
     """All metrics of a run as a JSON-ready dictionary.
 
     Keys: ``samples``, ``sample_time``, ``controller``, ``mse``, ``mse_all``,

@@ -22,13 +22,14 @@ from pydantic import BaseModel, ConfigDict, ValidationError
 
 from cnpc.errors import OutputError
 from cnpc.folders import MAX_READ_BYTES, identity, write_atomically
+from cnpc.metrics import compute_metrics
 from cnpc.settings import first_problem, non_finite_key
 
 if TYPE_CHECKING:
     from cnpc.cognition.planner import PlanResult
     from cnpc.geometry import Obstacle
     from cnpc.identify import Identifier, Patterns, TrainingReport
-    from cnpc.record import RunResult
+    from cnpc.record import Record
 
 METRICS = "metrics.json"
 TRAJECTORY = "trajectory.csv"
@@ -47,7 +48,7 @@ CSV_COLUMNS = (
 # ---------------------------------------------------------------- the format of a run folder
 
 
-def trajectory_table(result: RunResult) -> np.ndarray:
+def trajectory_table(result: Record) -> np.ndarray:
     """The record as one (K, 15) array in the order of `CSV_COLUMNS`."""
     ref = result.reference
     return np.column_stack(
@@ -55,7 +56,7 @@ def trajectory_table(result: RunResult) -> np.ndarray:
     )
 
 
-def trajectory_csv(result: RunResult) -> str:
+def trajectory_csv(result: Record) -> str:
     """``trajectory.csv``: a header row of `CSV_COLUMNS`, then one row per sample (10 significant digits)."""
     rows = "\n".join(",".join(f"{v:.10g}" for v in row) for row in trajectory_table(result))
     return ",".join(CSV_COLUMNS) + "\n" + rows + "\n"
@@ -102,24 +103,29 @@ def _at(data: Any, path: str) -> Any:
 # ---------------------------------------------------------------- writing and reading
 
 
-def save_run(result: RunResult, directory: str | Path) -> Path:
+def save_run(result: Record, directory: str | Path, metrics: dict[str, Any] | None = None) -> Path:
     """Write a run's metrics, trajectory, resolved scenario and plots to ``directory``.
 
     Parameters
     ----------
-    result : RunResult
+    result : Record
     directory : path
         The results folder to create, or to replace if cnpc wrote it (see the
         module docstring).
+    metrics : dict, optional
+        The record's `cnpc.metrics.compute_metrics`, when already computed.
 
     Returns
     -------
     pathlib.Path
         The folder written.
     """
-    texts = {METRICS: strict_json(result.metrics), TRAJECTORY: trajectory_csv(result)}
+    from cnpc.plots import plot_run  # matplotlib only when a figure is drawn
+
+    texts = {METRICS: strict_json(metrics if metrics is not None else compute_metrics(result)),
+             TRAJECTORY: trajectory_csv(result)}  # fmt: skip
     return _write_folder(
-        directory, "run", result.scenario, result.reference.name, texts, lambda tmp: result.plot(tmp / PLOTS)
+        directory, "run", result.scenario, result.reference.name, texts, lambda tmp: plot_run(result, tmp / PLOTS)
     )
 
 

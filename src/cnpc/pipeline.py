@@ -12,23 +12,66 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
+from dataclasses import dataclass
+from functools import cached_property, partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from cnpc._jax import default_cache_dir, float64
 from cnpc.cognition.planner import PlanResult, plan
 from cnpc.control.base import Controller
+from cnpc.control.feedforward import load_or_train_feedforward, trained
 from cnpc.control.registry import build_controller, needs_identifier
 from cnpc.errors import CnpcError
-from cnpc.hardware.boebot import Export, ExportError, write_export
+from cnpc.hardware.boebot import Export, ExportError, ServoTable, write_export
 from cnpc.hardware.servo import ServoCurve
 from cnpc.identify import Identifier, Patterns, TrainingReport, cache_path, load_or_train, train
-from cnpc.output import SCENARIO, read_trajectory, wheel_speed_columns
-from cnpc.record import RunResult
+from cnpc.metrics import compute_metrics
+from cnpc.output import SCENARIO, read_trajectory, save_run, trajectory_csv, wheel_speed_columns
+from cnpc.record import Record
 from cnpc.robot import Plant
 from cnpc.scenario import Scenario, load_scenario
 from cnpc.simulate import simulate
+from cnpc.trajectory import Reference
+
+
+@dataclass(frozen=True)
+class RunResult(Record):
+    """A run's `cnpc.record.Record` with its figures of merit, table, figures and folder at hand.
+
+    What `run` returns.  ``.metrics`` is `cnpc.metrics.compute_metrics` (computed once),
+    ``.to_csv()`` `cnpc.output.trajectory_csv`, ``.plot()`` `cnpc.plots.plot_run` and ``.save()``
+    `cnpc.output.save_run`.  ``RunResult.of(record)`` gives a record from `cnpc.simulate` the same.
+    """
+
+    @classmethod
+    def of(cls, record: Record, **changes: Any) -> RunResult:
+        """``record`` (a `Record`) as a `RunResult`, with ``changes`` to its fields."""
+        return cls(**{**{f.name: getattr(record, f.name) for f in dataclasses.fields(Record)}, **changes})
+
+    @cached_property
+    def metrics(self) -> dict[str, Any]:
+        """The thesis's figures of merit; see `cnpc.metrics.compute_metrics`."""
+        return compute_metrics(self)
+
+    def to_csv(self, path: str | Path | None = None) -> str:
+        """The record as ``trajectory.csv`` text (`cnpc.output.trajectory_csv`); also written to ``path``."""
+        text = trajectory_csv(self)
+        if path is not None:
+            Path(path).write_text(text)
+        return text
+
+    def plot(self, directory: str | Path | None = None) -> dict[str, Any]:
+        """Draw the run's figures (see `cnpc.plots.plot_run`); save them as PNG in ``directory`` if given."""
+        from cnpc.plots import plot_run  # matplotlib only when a figure is drawn
+
+        return plot_run(self, directory)
+
+    def save(self, directory: str | Path) -> Path:
+        """Write metrics, trajectory, resolved scenario and plots to ``directory`` (see `cnpc.output.save_run`)."""
+        return save_run(self, directory, self.metrics)
 
 
 def build_plant(scenario: Scenario) -> Plant:
@@ -70,15 +113,18 @@ def plan_scenario(scenario: Scenario | str | Path | dict[str, Any] | None = None
     return plan(scenario.reference(), scenario.obstacle_shapes(), scenario.robot, settings, np.random.default_rng(seed))
 
 
+@float64
 def build_scenario_controller(
     scenario: Scenario,
     on_training: Callable[[], None] | None = None,
     training_progress: Callable[[str, int, int, float], None] | None = None,
     cache_dir: Path | None = None,
+    reference: Reference | None = None,
 ) -> Controller:
     """The controller of ``scenario``, on its robot's identifier (from the cache, trained on a miss) if it needs one.
 
-    ``on_training``, ``training_progress`` and ``cache_dir`` as in `run`.
+    ``on_training``, ``training_progress`` and ``cache_dir`` as in `run`.  Given the ``reference`` it will
+    track, the controller is also prepared for it (`prepare_feedforward`), so its `reset` reads nothing.
     """
     identifier = None
     if needs_identifier(scenario.controller):
@@ -87,9 +133,30 @@ def build_scenario_controller(
             on_training()
         identifier = load_or_train(learner, scenario.identifier, seed, cache_dir, training_progress)
     sim = scenario.simulation
-    return build_controller(scenario.controller, scenario.robot, sim.sample_time, sim.disturbance, identifier)
+    controller = build_controller(scenario.controller, scenario.robot, sim.sample_time, sim.disturbance, identifier)
+    if reference is not None:
+        prepare_feedforward(controller, reference)
+    return controller
 
 
+@float64
+def prepare_feedforward(controller: Controller, reference: Reference, folder: Path | None = None) -> None:
+    """Give a predictive controller its feedforward network for ``reference`` from the cache on disk.
+
+    The network (5.16-5.28) is trained off-line on the reference before the run; trained once, it is
+    kept in ``folder`` (default ``feedforward/`` beside the identifiers) under the key of
+    ``controller.feedforward_job``, so repeating a scenario skips its training.  A controller with no
+    feedforward network is left as it is.
+    """
+    job = getattr(controller, "feedforward_job", None)
+    if job is None:
+        return
+    key, train = job(reference)
+    folder = folder if folder is not None else default_cache_dir() / "feedforward"
+    controller.prepare(key, *load_or_train_feedforward(folder, key, partial(trained, key, train)))
+
+
+@float64
 def run(
     scenario: Scenario | str | Path | dict[str, Any] | None = None,
     *,
@@ -131,7 +198,7 @@ def run(
     """
     scenario = _scenario(scenario)
     planned = plan_scenario(scenario)  # before the loop, which only sees the (re-planned) reference
-    controller = build_scenario_controller(scenario, on_training, training_progress, cache_dir)
+    controller = build_scenario_controller(scenario, on_training, training_progress, cache_dir, planned.reference)
     result = simulate(
         build_plant(scenario),
         controller,
@@ -141,9 +208,10 @@ def run(
         scenario=scenario.resolved(),
         progress=progress,
     )
-    return dataclasses.replace(result, plan=planned) if planned.detours else result
+    return RunResult.of(result, plan=planned if planned.detours else None)
 
 
+@float64
 def identify(
     scenario: Scenario | str | Path | dict[str, Any] | None = None,
     *,
@@ -210,5 +278,12 @@ def export_boebot(
         )
     speeds = wheel_speed_columns(table)
     target = Path(out) if out is not None else run / "boebot.bs2"
+    title = f"{scenario.name}: PULSOUT duration arguments"
+
+    def draw(servo: ServoTable, path: Path) -> None:
+        from cnpc.plots import plot_servo_table  # matplotlib only when a figure is drawn
+
+        plot_servo_table(servo, title=title).figure.savefig(path, dpi=110, format="png")
+
     return write_export(speeds, scenario.simulation.sample_time, scenario.robot.wheel_radius, scenario.name,
-                        target, curve, reverse)  # fmt: skip
+                        target, draw, curve, reverse)  # fmt: skip

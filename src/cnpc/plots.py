@@ -35,7 +35,7 @@ if TYPE_CHECKING:
     from cnpc.geometry import Obstacle
     from cnpc.hardware.boebot import ServoTable
     from cnpc.identify import TrainingReport
-    from cnpc.record import RunResult
+    from cnpc.record import Record
 
 
 def _axes(ax: Axes | None, figsize: tuple[float, float] = (6.0, 4.0)) -> Axes:
@@ -74,7 +74,7 @@ def _plane(ax: Axes, title: str) -> Axes:
     return ax
 
 
-def plot_path(result: RunResult, ax: Axes | None = None, footprints: int = 12) -> Axes:
+def plot_path(result: Record, ax: Axes | None = None, footprints: int = 12) -> Axes:
     """The robot's path against the reference, footprints and obstacles (x–y plane, m).
 
     After re-planning, the desired path, the grown obstacles and the detours
@@ -97,7 +97,7 @@ def plot_path(result: RunResult, ax: Axes | None = None, footprints: int = 12) -
     return _plane(ax, f"{ref.name}: path")
 
 
-def plot_errors(result: RunResult, ax: Axes | None = None) -> Axes:
+def plot_errors(result: Record, ax: Axes | None = None) -> Axes:
     """World-frame errors x_r − x, y_r − y (m) and wrapped θ_r − θ (rad) against time."""
     ax = _axes(ax)
     e = world_errors(result.reference.pose, result.pose)
@@ -111,7 +111,7 @@ def plot_errors(result: RunResult, ax: Axes | None = None) -> Axes:
     return ax
 
 
-def plot_torques(result: RunResult, ax: Axes | None = None) -> Axes:
+def plot_torques(result: Record, ax: Axes | None = None) -> Axes:
     """Wheel torques τ_R, τ_L (N m) as held over each sample, with the limits."""
     ax = _axes(ax)
     ax.step(result.t, result.torques[:, 0], where="post", label="τ_R (right)")
@@ -127,7 +127,7 @@ def plot_torques(result: RunResult, ax: Axes | None = None) -> Axes:
     return ax
 
 
-def plot_speeds(result: RunResult, axes: tuple[Axes, Axes] | None = None) -> tuple[Axes, Axes]:
+def plot_speeds(result: Record, axes: tuple[Axes, Axes] | None = None) -> tuple[Axes, Axes]:
     """Wheel and linear speeds (m/s) on one axes, angular speed (rad/s) on the other."""
     if axes is None:
         axes = Figure(figsize=(6.0, 5.0), layout="constrained").subplots(2, 1, sharex=True)
@@ -223,7 +223,7 @@ def plot_identifier(
     return fig
 
 
-def plot_tuning(result: RunResult, axes: tuple[Axes, Axes] | None = None) -> tuple[Axes, Axes]:
+def plot_tuning(result: Record, axes: tuple[Axes, Axes] | None = None) -> tuple[Axes, Axes]:
     """A predictive run's tuned parameters against time (top) and its cost before and after each sample's solve.
 
     The PID's nine gains (Figs. 5.23–5.24), the inverse-dynamics gains k* + Δk (Fig. 5.31), or the neural
@@ -254,7 +254,7 @@ def plot_tuning(result: RunResult, axes: tuple[Axes, Axes] | None = None) -> tup
     return top, bottom
 
 
-def plot_run(result: RunResult, directory: str | Path | None = None) -> dict[str, Figure]:
+def plot_run(result: Record, directory: str | Path | None = None) -> dict[str, Figure]:
     """The standard figures of a run, by name; saved as ``<name>.png`` in ``directory`` if given.
 
     A predictive run adds ``tuning`` (`plot_tuning`).

@@ -1,17 +1,16 @@
-"""The record of one closed-loop run (`RunResult`): plain data that the loop fills.
+"""The record of one closed-loop run (`Record`): plain data that the loop fills.
 
 The metrics (`cnpc.metrics`), the figures (`cnpc.plots`) and the results
-folder (`cnpc.output`) read it; its convenience methods ``.metrics``,
-``.plot()``, ``.to_csv()`` and ``.save()`` hand it to them.  Row k holds the
-reference, the pose and the speeds at t_k and the torques applied from t_k on.
+folder (`cnpc.output`) read it; `cnpc.output.RunResult`, what `cnpc.run`
+returns, is the record with the convenience of ``.metrics``, ``.plot()``,
+``.to_csv()`` and ``.save()``.  Row k holds the reference, the pose and the
+speeds at t_k and the torques applied from t_k on.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cached_property
-from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
@@ -20,12 +19,9 @@ from cnpc.geometry import Obstacle
 from cnpc.robot import RobotParams, wheel_speeds
 from cnpc.trajectory import Reference
 
-if TYPE_CHECKING:
-    from matplotlib.figure import Figure
-
 
 @dataclass(frozen=True)
-class RunResult:
+class Record:
     """Every signal of one closed-loop run, one row per sample.
 
     Attributes
@@ -76,31 +72,3 @@ class RunResult:
     def wheel_speeds(self) -> np.ndarray:
         """[v_R, v_L] at t_k, m/s, shape (K, 2)."""
         return wheel_speeds(self.speeds, self.robot.wheel_base)
-
-    @cached_property
-    def metrics(self) -> dict[str, Any]:
-        """The thesis's figures of merit; see `cnpc.metrics.compute_metrics`."""
-        from cnpc.metrics import compute_metrics
-
-        return compute_metrics(self)
-
-    def to_csv(self, path: str | Path | None = None) -> str:
-        """The record as ``trajectory.csv`` text (`cnpc.output.trajectory_csv`); also written to ``path``."""
-        from cnpc.output import trajectory_csv
-
-        text = trajectory_csv(self)
-        if path is not None:
-            Path(path).write_text(text)
-        return text
-
-    def plot(self, directory: str | Path | None = None) -> dict[str, Figure]:
-        """Draw the run's figures (see `cnpc.plots.plot_run`); save them as PNG in ``directory`` if given."""
-        from cnpc.plots import plot_run
-
-        return plot_run(self, directory)
-
-    def save(self, directory: str | Path) -> Path:
-        """Write metrics, trajectory, resolved scenario and plots to ``directory`` (see `cnpc.output.save_run`)."""
-        from cnpc.output import save_run
-
-        return save_run(self, directory)

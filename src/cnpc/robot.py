@@ -40,7 +40,7 @@ from typing import Any, Literal, NamedTuple
 import numpy as np
 from pydantic import Field
 
-from cnpc._jax import jax, jnp
+from cnpc._jax import float64, jax, jnp
 from cnpc.errors import PlantError
 from cnpc.settings import Settings
 
@@ -143,15 +143,55 @@ def body_speeds(wheels: np.ndarray, wheel_base: float, xp: Any = np) -> np.ndarr
     return xp.stack([0.5 * (w[..., 0] + w[..., 1]), (w[..., 0] - w[..., 1]) / wheel_base], axis=-1)
 
 
-def body_torques(torques: np.ndarray, robot: RobotParams) -> np.ndarray:
-    """Linear and angular torques ``[τ_I, τ_a]`` from ``[τ_R, τ_L]`` (3.48).
+def _split(tau_r: Any, tau_l: Any, robot: Any) -> tuple[Any, Any]:
+    """(3.48) on the two wheels' torques, any array type (NumPy, JAX, CasADi): ``(τ_I, τ_a)``."""
+    r, half_l = robot.wheel_radius, 0.5 * robot.wheel_base
+    return (tau_r + tau_l) / r, half_l / r * (tau_r - tau_l)
+
+
+def body_torques(torques: np.ndarray, robot: RobotParams, xp: Any = np) -> np.ndarray:
+    """Linear and angular torques ``[τ_I, τ_a]`` from ``[τ_R, τ_L]`` (3.48), NumPy or ``xp``.
 
     ``τ_I = (τ_R + τ_L)/r`` (N) and ``τ_a = (L/2r)(τ_R − τ_L)`` (N m), the
     latter with our counter-clockwise sign (see the module docstring).
+    Shapes ``(..., 2) -> (..., 2)``.
     """
-    t = np.asarray(torques, dtype=float)
-    r, half_l = robot.wheel_radius, 0.5 * robot.wheel_base
-    return np.stack([(t[..., 0] + t[..., 1]) / r, half_l / r * (t[..., 0] - t[..., 1])], axis=-1)
+    t = xp.asarray(torques, dtype=float)
+    return xp.stack(_split(t[..., 0], t[..., 1], robot), axis=-1)
+
+
+def accelerations(tau_r: Any, tau_l: Any, robot: Any) -> tuple[Any, Any]:
+    """``(v̇, ω̇)`` that held wheel torques give the robot without the disturbance (3.62, 3.63).
+
+    ``v̇ = τ_I / M``, ``ω̇ = τ_a / I`` with (3.48)'s body torques; any array
+    type (the plant's derivative reads CasADi symbols through it too).  The
+    one statement of the forward dynamics: the plant (`state_derivative`),
+    the controllers' speed estimate and the speed governor use it.
+    """
+    tau_i, tau_a = _split(tau_r, tau_l, robot)
+    return tau_i / robot.mass, tau_a / robot.inertia
+
+
+def inverse_dynamics(change: Any, robot: RobotParams, sample_time: float, xp: Any = np) -> Any:
+    """Wheel torques that change the body speeds by ``change = [Δv, Δω]`` over one sample, unclipped.
+
+    The inverse of `accelerations` for torques held over Ts: ``τ_I = M Δv / Ts``,
+    ``τ_a = I Δω / Ts``, then (3.48) inverted (`wheel_torques`); the sampled
+    form of (5.207) with τ_d unknown.  The one statement of it: the comparator's
+    torque stage, the inverse-dynamic methodology, the speed governor, the
+    reference's torques and the identifier's excitation use it.  Shapes
+    ``(..., 2) -> (..., 2)``, NumPy or ``xp``.
+
+    Examples
+    --------
+    >>> robot = RobotParams()
+    >>> tau = inverse_dynamics(np.array([0.01, 0.0]), robot, 0.5)
+    >>> np.allclose(tau, 0.5 * robot.wheel_radius * robot.mass * 0.01 / 0.5)
+    True
+    """
+    c = xp.asarray(change, dtype=float)
+    body = xp.stack([robot.mass * c[..., 0], robot.inertia * c[..., 1]], axis=-1) / sample_time
+    return wheel_torques(body, robot, xp)
 
 
 def wheel_torques(body: np.ndarray, robot: RobotParams, xp: Any = np) -> np.ndarray:
@@ -194,11 +234,9 @@ def state_derivative(
         ``[ẋ, ẏ, θ̇, v̇, ω̇]``.
     """
     theta, v, w = state[2], state[3], state[4]
-    r, half_l = robot.wheel_radius, 0.5 * robot.wheel_base
-    tau_i = (torques[0] + torques[1]) / r
-    tau_a = half_l / r * (torques[0] - torques[1])
+    accel_v, accel_w = accelerations(torques[0], torques[1], robot)
     d = disturbance.amplitude * xp.sin(disturbance.frequency * t)
-    return xp.stack([v * xp.cos(theta), v * xp.sin(theta), w, tau_i / robot.mass + d, tau_a / robot.inertia + d])
+    return xp.stack([v * xp.cos(theta), v * xp.sin(theta), w, accel_v + d, accel_w + d])
 
 
 def rk4_substep(derivative: Callable[[Any, Any, Any], Any], state: Any, torques: Any, t: Any, h: float) -> Any:
@@ -369,6 +407,7 @@ class Plant:
         """The ``(5,)`` state of a robot at ``pose`` moving with body ``speeds`` (at rest by default)."""
         return np.concatenate([np.asarray(pose, dtype=float), np.asarray(speeds, dtype=float)])
 
+    @float64
     def step(self, state: np.ndarray, torques: np.ndarray, t: float) -> np.ndarray:
         """Advance one sample: the state at ``t + Ts`` from the state at ``t``.
 

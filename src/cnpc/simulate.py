@@ -1,4 +1,4 @@
-"""The closed loop; it fills a `cnpc.record.RunResult`.
+"""The closed loop; it fills a `cnpc.record.Record`.
 
 For k = 0 … K−1: the controller reads the measured pose q(k) and the reference,
 returns the torques held over [t_k, t_k+1); the plant moves to q(k+1).  Every
@@ -33,14 +33,15 @@ from typing import Any
 import numpy as np
 
 from cnpc import programs
-from cnpc._jax import jax, jnp
+from cnpc._jax import float64, jax, jnp
 from cnpc.control.base import Compiled, Controller
 from cnpc.geometry import Obstacle
-from cnpc.record import RunResult
+from cnpc.record import Record
 from cnpc.robot import Plant, PlantError
 from cnpc.trajectory import Reference
 
 
+@float64
 def simulate(
     plant: Plant,
     controller: Controller,
@@ -51,7 +52,7 @@ def simulate(
     scenario: dict[str, Any] | None = None,
     progress: Callable[[int], None] | None = None,
     compiled: bool = True,
-) -> RunResult:
+) -> Record:
     """Run the closed loop over every sample of ``reference``.
 
     Parameters
@@ -73,7 +74,7 @@ def simulate(
 
     Returns
     -------
-    RunResult
+    Record
     """
     K = reference.samples
     state = plant.initial_state(initial_pose)
@@ -83,7 +84,7 @@ def simulate(
         pose, speeds, torques, step_seconds, info = _compiled_loop(plant, offer(ctrl_state), state, K, progress)
     else:
         pose, speeds, torques, step_seconds, info = _written_loop(plant, controller, ctrl_state, state, K, progress)
-    return RunResult(
+    return Record(
         reference=reference,
         pose=pose,
         speeds=speeds,

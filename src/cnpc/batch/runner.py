@@ -21,10 +21,11 @@ from typing import Any
 import numpy as np
 
 from cnpc import programs
-from cnpc._jax import jax, jnp
+from cnpc._jax import float64, jax, jnp
 from cnpc.batch.draws import PLANT_KEYS, POSE_KEY, Vary, draws, setting
 from cnpc.errors import CnpcError, ScenarioError, one_line
-from cnpc.record import RunResult
+from cnpc.metrics import compute_metrics
+from cnpc.record import Record
 from cnpc.robot import PlantParams, parametric_step
 from cnpc.scenario import Scenario, load_scenario, parse_override
 from cnpc.simulate import CHUNK, check_torques, chunk_scan
@@ -60,6 +61,7 @@ class Task:
     compiled: bool
 
 
+@float64
 def run_batch(
     source: str | Path | dict[str, Any] | None,
     varies: list[Vary],
@@ -206,7 +208,8 @@ def _prepared(key: str) -> tuple[Scenario, Any, Any]:
     from cnpc.pipeline import build_scenario_controller, plan_scenario
 
     side = load_scenario(json.loads(key))
-    return side, plan_scenario(side), build_scenario_controller(side)
+    planned = plan_scenario(side)
+    return side, planned, build_scenario_controller(side, reference=planned.reference)
 
 
 @lru_cache(maxsize=8)
@@ -221,6 +224,7 @@ def _plant(side: Scenario, member: dict[str, Any]) -> tuple[Any, Any]:
     return robot, side.simulation.disturbance.model_copy(update=member["disturbance"])
 
 
+@float64
 def _chunk(side_data: dict[str, Any], members: list[dict[str, Any]]) -> list[Result]:
     """Runs of one group (its scenario ``side_data``; each run's start and plant, `_member`, the last
     repeated to fill the chunk) as one vmapped compiled loop: the `Result` of each."""
@@ -260,7 +264,7 @@ def _chunk(side_data: dict[str, Any], members: list[dict[str, Any]]) -> list[Res
             results.append(("failed", str(exc), None, None))
             continue
         info = {k: np.asarray(v, dtype=float) for k, v in pure.rows(jax.tree.map(itemgetter(lane), raw)).items()}
-        result = RunResult(
+        result = Record(
             reference=reference, pose=states[lane, :, :3], speeds=states[lane, :, 3:], torques=taus[lane],
             step_seconds=step_seconds, info=info, robot=robot, controller=controller.name,
             obstacles=obstacles, plan=plan,
@@ -269,13 +273,14 @@ def _chunk(side_data: dict[str, Any], members: list[dict[str, Any]]) -> list[Res
     return results
 
 
-def _ended(result: RunResult) -> Result:
+def _ended(result: Record) -> Result:
     """The `Result` of a run that completed: whether it diverged, its metrics and its path."""
-    metrics = result.metrics
+    metrics = compute_metrics(result)
     late = metrics["max_abs_error"].get("position_steady")
     return "diverged" if late is not None and late > DIVERGED else "ok", None, metrics, np.array(result.pose[:, :2])
 
 
+@float64
 def _one(side_data: dict[str, Any], member: dict[str, Any]) -> list[Result]:
     """One run of a group whose controller has no compiled step: the group's controller on the drawn plant."""
     from cnpc.robot import Plant

@@ -7,7 +7,7 @@
 """
 
 from cnpc.control.base import Controller, robot_frame_error
-from cnpc.control.kanayama import KanayamaController, KanayamaSettings, inverse_dynamics
+from cnpc.control.kanayama import KanayamaController, KanayamaSettings
 from cnpc.control.nmpc import NmpcController, NmpcSettings
 from cnpc.control.registry import KINDS, ControllerSettings, build_controller
 
@@ -20,6 +20,5 @@ __all__ = [
     "NmpcController",
     "NmpcSettings",
     "build_controller",
-    "inverse_dynamics",
     "robot_frame_error",
 ]

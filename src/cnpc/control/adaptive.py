@@ -10,13 +10,14 @@ and `step` passes through the jit-compiled pure step.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from functools import partial
 from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field, field_validator
 
-from cnpc._jax import default_cache_dir, jax, jnp
+from cnpc._jax import float64, jax, jnp
 from cnpc.control import feedforward as ffw
 from cnpc.control import methods, predictive
 from cnpc.control.base import Compiled
@@ -335,6 +336,7 @@ class PredictiveController:
         self.identifier = identifier if settings.predictor == "identifier" else None
         self.name = settings.kind
         self.feedforward_report: dict[str, float] = {}
+        self._prepared: dict[str, tuple[ffw.Feedforward, dict[str, float]]] = {}
 
     def config(self, reference: Reference) -> predictive.Config:
         """The static configuration of the compiled step for ``reference``."""
@@ -376,15 +378,15 @@ class PredictiveController:
             terminal_ky=InverseDynamicsSettings().ky,
         )
 
-    def reset(self, reference: Reference, initial_pose: np.ndarray) -> dict[str, Any]:
-        """Train the feedforward network on ``reference`` and return the initial state (and what steps need).
+    def feedforward_job(self, reference: Reference) -> tuple[str, Callable[[], tuple[ffw.Feedforward, dict]]]:
+        """The feedforward network ``reference`` needs: its key and the (pure) training that makes it.
 
-        The trained network is cached (``feedforward/`` beside the identifiers), keyed on the predictor's
-        weights, the reference and the settings, so repeating a scenario skips its training.
+        The key changes with anything that changes the training's result (the predictor's weights, the
+        reference, the robot, Ts and the ``[controller.feedforward]`` settings): the pipeline's preparation
+        (`cnpc.pipeline.prepare_feedforward`) caches the network on disk under it and hands it to `prepare`.
         """
-        cfg = self.config(reference)
         predictor, pparams = make_predictor(self.settings.predictor, self.identifier, self.robot, self.sample_time)
-        scale = np.asarray(cfg.error_scale)
+        scale = np.asarray(self.config(reference).error_scale)
 
         def train() -> tuple[ffw.Feedforward, dict[str, float]]:
             return ffw.train_feedforward(
@@ -398,8 +400,26 @@ class PredictiveController:
             "settings": self.settings.feedforward.model_dump(mode="json"),
             "corners": list(reference.corners),
         }
-        key = ffw.cache_key(predictor, pparams, (reference.pose, reference.v, reference.w, scale), details)
-        ff, self.feedforward_report = ffw.load_or_train_feedforward(default_cache_dir() / "feedforward", key, train)
+        return ffw.cache_key(predictor, pparams, (reference.pose, reference.v, reference.w, scale), details), train
+
+    def prepare(self, key: str, network: ffw.Feedforward, report: dict[str, float]) -> None:
+        """Hold the feedforward network of `feedforward_job`'s ``key`` for `reset` (no training there)."""
+        self._prepared[key] = (network, report)
+        self.feedforward_report = report
+
+    @float64
+    def reset(self, reference: Reference, initial_pose: np.ndarray) -> dict[str, Any]:
+        """The initial state on ``reference`` (and what the steps need); no file is read or written.
+
+        The feedforward network is the one `prepare` gave for this reference, else it is trained here
+        (`feedforward_job`; a network trained in this process for the same key is reused).
+        """
+        cfg = self.config(reference)
+        predictor, pparams = make_predictor(self.settings.predictor, self.identifier, self.robot, self.sample_time)
+        key, train = self.feedforward_job(reference)
+        if key not in self._prepared:
+            self.prepare(key, *ffw.trained(key, train))
+        ff, self.feedforward_report = self._prepared[key]
         q0 = jnp.asarray(initial_pose, dtype=jnp.float64)
         state = predictive.State(
             pparams=pparams,
@@ -418,6 +438,7 @@ class PredictiveController:
         track = predictive.pad_track(reference, self.robot, cfg.horizon + cfg.coast + 2)
         return {"state": state, "track": track, "step": predictive.compiled_step(cfg), "cfg": cfg}
 
+    @float64
     def step(self, state: dict[str, Any], pose: np.ndarray, k: int) -> tuple[dict[str, Any], np.ndarray, dict]:
         """Torques for sample k from the measured pose q(k)."""
         new, tau, raw = state["step"](state["state"], np.asarray(pose, dtype=float), k, state["track"])
@@ -425,6 +446,7 @@ class PredictiveController:
         info = {key: float(value) for key, value in self.flatten(state["cfg"], raw).items()}
         return {**state, "state": new}, np.asarray(tau), info
 
+    @float64
     def compiled(self, state: dict[str, Any]) -> Compiled:
         """The step as a pure function of ``((values, track), state, pose, k)``, for the compiled loop."""
         cfg = state["cfg"]

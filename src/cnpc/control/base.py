@@ -11,7 +11,10 @@ sample time, then driven by the closed loop (`cnpc.simulate`) as::
 flat mapping of floats for the record and the plots (commanded speeds, tuned
 gains, predicted poses, cost).  All of a controller's memory is in ``state``,
 so a run can be repeated, saved or vectorised; the controller object itself is
-never mutated by `step`.
+never mutated by `step`.  ``reset`` returns the state and nothing else: it reads and writes no
+file (a test of the house checks it).  What a controller needs trained before a run and kept on
+disk (a predictive controller's feedforward network) is the pipeline's preparation
+(`cnpc.pipeline.prepare_feedforward`, through the controller's ``feedforward_job`` and ``prepare``).
 
 Not ``reset(scenario, reference)`` (docs/thesis.md, D9): the scenario's parts a
 controller needs (its settings, the robot, Ts) are given to its constructor,
@@ -28,7 +31,7 @@ from typing import Any, NamedTuple, Protocol, runtime_checkable
 import numpy as np
 
 from cnpc.geometry import mean_speeds, wrap_angle
-from cnpc.robot import RobotParams
+from cnpc.robot import accelerations
 from cnpc.trajectory import Reference
 
 
@@ -69,58 +72,64 @@ class Compiled(NamedTuple):
     restart: Callable[[Any, Any], Any] | None = None
 
 
-def robot_frame_error(reference_pose: np.ndarray, pose: np.ndarray) -> np.ndarray:
-    """The configuration error in the robot's frame (3.37, 5.14).
+def robot_frame_error(reference_pose: Any, pose: Any, xp: Any = np) -> Any:
+    """The configuration error in the robot's frame (3.37, 5.14), NumPy or ``xp`` arrays.
 
     ``[e_x, e_y, e_θ] = R(θ) (q_r − q)`` with ``R(θ) = [[cos θ, sin θ, 0],
-    [−sin θ, cos θ, 0], [0, 0, 1]]``; e_θ is wrapped to (−π, π].
+    [−sin θ, cos θ, 0], [0, 0, 1]]``; e_θ is wrapped to (−π, π]
+    (`cnpc.geometry.wrap_angle`).  Every controller's error is this one.
 
     Parameters
     ----------
     reference_pose, pose : array_like, shape (..., 3)
+    xp : module
+        The array namespace (``jax.numpy`` inside a compiled step).
 
     Returns
     -------
-    numpy.ndarray, shape (..., 3)
+    array, shape (..., 3)
 
     Examples
     --------
     >>> robot_frame_error([1.0, 1.0, 0.0], [0.0, 0.0, np.pi / 2]).round(12).tolist()
     [1.0, -1.0, -1.570796326795]
     """
-    qr = np.asarray(reference_pose, dtype=float)
-    q = np.asarray(pose, dtype=float)
+    qr = xp.asarray(reference_pose, dtype=float)
+    q = xp.asarray(pose, dtype=float)
     d = qr - q
-    c, s = np.cos(q[..., 2]), np.sin(q[..., 2])
-    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1], wrap_angle(d[..., 2])], axis=-1)
+    c, s = xp.cos(q[..., 2]), xp.sin(q[..., 2])
+    return xp.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1], wrap_angle(d[..., 2], xp)], axis=-1)
 
 
-def estimate_speeds(
-    last_pose: np.ndarray, pose: np.ndarray, last_torques: np.ndarray, robot: RobotParams, sample_time: float
-) -> np.ndarray:
-    """Body speeds ``[v, ω]`` at this sample from the last two poses and the torques held between them.
+def speed_estimate(q_prev: Any, q: Any, tau_prev: Any, robot: Any, sample_time: float, xp: Any = np) -> Any:
+    """Body speeds ``[v, ω]`` at a sample from the last two poses and the torques held between them: ``(2,)``.
 
-    The mean speeds over the last sample (`cnpc.geometry.mean_speeds`, Δθ wrapped)
-    plus half of the acceleration the torques gave, ``(Ts/2) [τ_I/M, τ_a/I]``
-    (3.62, 3.63): exact for torques held over a sample when the disturbance
-    is zero.  Only poses are measured; every controller that needs the speeds
-    sees them through this.
+    The mean speeds over the last sample (`cnpc.geometry.mean_speeds`) plus
+    half of the change the torques gave, ``(Ts/2) [v̇, ω̇]``
+    (`cnpc.robot.accelerations`, 3.62, 3.63): exact for torques held over a
+    sample when the disturbance is zero.  Only poses are measured; every
+    controller that needs the speeds sees them through this, NumPy or ``xp``
+    (differentiable).  The heading is continuous along a run (the plant
+    never wraps θ), so Δθ is taken as it is; a caller with wrapped headings
+    unwraps them first (``numpy.unwrap``).
+
+    Examples
+    --------
+    >>> speed_estimate(np.zeros(3), np.array([0.05, 0.0, 0.0]), np.zeros(2), RobotParams(), 0.5).tolist()
+    [0.1, 0.0]
     """
-    last = np.asarray(last_pose, dtype=float)
-    pose = np.array(pose, dtype=float)
-    pose[2] = last[2] + wrap_angle(pose[2] - last[2])
-    return speed_estimate(last, pose, np.asarray(last_torques, dtype=float), robot, sample_time)
+    mean = mean_speeds(xp.asarray(q_prev, dtype=float), xp.asarray(q, dtype=float), sample_time, xp)
+    accel = accelerations(tau_prev[0], tau_prev[1], robot)
+    return mean + 0.5 * sample_time * xp.stack(accel)
 
 
-def speed_estimate(q_prev: Any, q: Any, tau_prev: Any, robot: RobotParams, sample_time: float, xp: Any = np) -> Any:
-    """`estimate_speeds` on JAX (``xp=jax.numpy``) or NumPy arrays, differentiable; ``(2,)``.
+def kanayama_law(error: Any, v_r: Any, w_r: Any, gains: Any, xp: Any = np) -> Any:
+    """Kanayama's velocity law (5.214): the wanted ``[v_c, ω_c]`` from the robot-frame error (NumPy or ``xp``).
 
-    The same estimate written with array operations only, for the predictive
-    controllers' jit-compiled steps and rollouts (the heading change is not
-    wrapped: θ is unwrapped along a run).
+    ``v_c = v_r cos e_θ + k_x e_x``, ``ω_c = w_r + v_r (k_y e_y + k_θ sin e_θ)`` with
+    ``gains = (k_x 1/s, k_y 1/m², k_θ 1/m)``; the comparator's law and the inverse-dynamic methodology's.
     """
-    mean = mean_speeds(q_prev, q, sample_time, xp)
-    r, half_l = robot.wheel_radius, 0.5 * robot.wheel_base
-    accel_v = (tau_prev[0] + tau_prev[1]) / r / robot.mass
-    accel_w = half_l / r * (tau_prev[0] - tau_prev[1]) / robot.inertia
-    return mean + 0.5 * sample_time * xp.stack([accel_v, accel_w])
+    kx, ky, ktheta = gains[0], gains[1], gains[2]
+    v_c = v_r * xp.cos(error[2]) + kx * error[0]
+    w_c = w_r + v_r * (ky * error[1] + ktheta * xp.sin(error[2]))
+    return xp.stack([v_c, w_c])

@@ -46,12 +46,11 @@ from jax.flatten_util import ravel_pytree
 from pydantic import Field
 
 from cnpc._jax import jax, jnp
-from cnpc.control.base import speed_estimate
-from cnpc.control.methods import frame_error
+from cnpc.control.base import robot_frame_error, speed_estimate
 from cnpc.control.optimiser import levenberg_marquardt
 from cnpc.identify.model import save_npz
 from cnpc.nn.mlp import MlpParams, init_mlp, mlp
-from cnpc.robot import RobotParams, wheel_torques
+from cnpc.robot import RobotParams, inverse_dynamics
 from cnpc.settings import Settings
 
 N_INPUTS = 8
@@ -132,12 +131,13 @@ def sequence(ff: Feedforward, poses: jnp.ndarray, tau_prev: jnp.ndarray) -> jnp.
     return taus
 
 
-def inverse_dynamics_torques(v: np.ndarray, w: np.ndarray, robot: RobotParams, ts: float) -> np.ndarray:
-    """Wheel torques that take the reference's speeds from sample k to k+1: ``(K, 2)``, clipped to max_torque."""
-    dv = np.diff(v, append=v[-1]) / ts
-    dw = np.diff(w, append=w[-1]) / ts
-    tau = wheel_torques(np.stack([robot.mass * dv, robot.inertia * dw], axis=-1), robot)
-    return np.clip(tau, -robot.max_torque, robot.max_torque)
+def reference_torques(v: np.ndarray, w: np.ndarray, robot: RobotParams, ts: float) -> np.ndarray:
+    """Wheel torques that take the reference's speeds from sample k to k+1: ``(K, 2)``, clipped to max_torque.
+
+    `cnpc.robot.inverse_dynamics` of the reference's own change of speed (none past its end).
+    """
+    change = np.stack([np.diff(v, append=v[-1]), np.diff(w, append=w[-1])], axis=-1)
+    return np.clip(inverse_dynamics(change, robot, ts), -robot.max_torque, robot.max_torque)
 
 
 def normalisation(pose: np.ndarray, max_torque: float) -> tuple[np.ndarray, np.ndarray]:
@@ -211,16 +211,10 @@ CHUNK = 5
 honoured within a few iterations even on a long reference (one XLA call cannot be interrupted)."""
 
 
-def _unflatten(ff0: Feedforward) -> tuple[jnp.ndarray, Any]:
-    leaves, tree = jax.tree.flatten(ff0.params)
-    sizes = [leaf.size for leaf in leaves]
-    shapes = [leaf.shape for leaf in leaves]
-
-    def unflat(flat):
-        parts = jnp.split(flat, np.cumsum(sizes)[:-1])
-        return ff0._replace(params=jax.tree.unflatten(tree, [p.reshape(s) for p, s in zip(parts, shapes, strict=True)]))
-
-    return jnp.concatenate([leaf.ravel() for leaf in leaves]), unflat
+def _ravel(ff0: Feedforward) -> tuple[jnp.ndarray, Any]:
+    """``ff0``'s weights as one vector and the map back to a network (`jax.flatten_util.ravel_pytree`)."""
+    flat, unravel = ravel_pytree(ff0.params)
+    return flat, lambda x: ff0._replace(params=unravel(x))
 
 
 def _stage_residual(stage, predictor, pparams, unflat, pose, targets, weight, scale, robot, ts):
@@ -236,7 +230,7 @@ def _stage_residual(stage, predictor, pparams, unflat, pose, targets, weight, sc
 
 @partial(jax.jit, static_argnums=(0, 1, 9, 10, 11))
 def _chunk(stage, predictor, pparams, ff0, flat, damping, pose, targets, weight, robot, ts, iterations, scale):
-    _, unflat = _unflatten(ff0)
+    _, unflat = _ravel(ff0)
     residual = _stage_residual(stage, predictor, pparams, unflat, pose, targets, weight, scale, robot, ts)
     big = jnp.full_like(flat, 1e3)
     return levenberg_marquardt(residual, flat, -big, big, iterations, damping)
@@ -244,14 +238,14 @@ def _chunk(stage, predictor, pparams, ff0, flat, damping, pose, targets, weight,
 
 @partial(jax.jit, static_argnums=(0, 1, 8, 9))
 def _cost(stage, predictor, pparams, ff0, flat, pose, targets, weight, robot, ts, scale):
-    _, unflat = _unflatten(ff0)
+    _, unflat = _ravel(ff0)
     r = _stage_residual(stage, predictor, pparams, unflat, pose, targets, weight, scale, robot, ts)(flat)
     return 0.5 * r @ r
 
 
 def _train(predictor, pparams, ff0, pose, targets, weight, scale, fit_iterations, indirect_iterations, robot, ts):
     """Both stages, CHUNK iterations a compiled call: (network, fit cost, E before and after stage 2)."""
-    flat, unflat = _unflatten(ff0)
+    flat, unflat = _ravel(ff0)
     costs = {}
     for stage, iterations in (("fit", fit_iterations), ("indirect", indirect_iterations)):
         if stage == "indirect":
@@ -306,7 +300,7 @@ def train_feedforward(
     mean, std = normalisation(pose, robot.max_torque)
     params = init_mlp(jax.random.PRNGKey(settings.seed), N_INPUTS, settings.hidden, 2)
     ff0 = Feedforward(params, jnp.asarray(mean), jnp.asarray(std))
-    targets = jnp.asarray(inverse_dynamics_torques(v, w, robot, ts))
+    targets = jnp.asarray(reference_torques(v, w, robot, ts))
     weight = corner_weights(pose.shape[0], corners)
     ff, fit_cost, before, after = _train(
         predictor,
@@ -357,8 +351,9 @@ def thesis_update(predictor, pparams, s, ff: Feedforward, history: tuple, pose, 
     identifier's recurrent state before pattern k−1.  q_m(k) is the identifier's pose for the torques
     applied, τ(k−1) = τ_ref(k−1) + τ_fb(k−1), in which τ_ref(k−1) = torques(w; q_r(k), q_r(k−1),
     τ_ref(k−2)) varies with the weights (the Jacobian (5.19) through the network, 5.16–5.28); e is the
-    robot-frame error of (5.14) with the measured pose in place of the reference (`methods.frame_error`, e_θ
-    wrapped).  A plain gradient step on ½‖e‖², as the thesis takes it (`online_update` normalises its own).
+    robot-frame error of (5.14) with the measured pose in place of the reference
+    (`cnpc.control.base.robot_frame_error`, e_θ wrapped).  A plain gradient step on ½‖e‖², as the
+    thesis takes it (`online_update` normalises its own).
     """
     q2, q1, tau2, tau1, qr1, qr, ref2, ref1 = history
     flat, unravel = ravel_pytree(ff.params)
@@ -367,7 +362,7 @@ def thesis_update(predictor, pparams, s, ff: Feedforward, history: tuple, pose, 
         f = ff._replace(params=unravel(x))
         applied = tau1 + torques(f, qr, qr1, ref2) - ref1  # the feedback part of τ(k−1) held
         q_m, _ = predictor.one_step(pparams, s, q2, q1, tau2, applied)
-        return frame_error(pose, q_m)
+        return robot_frame_error(pose, q_m, jnp)
 
     e, vjp = jax.vjp(error, flat)
     return ff._replace(params=unravel(flat - rate * vjp(e)[0]))
@@ -380,6 +375,23 @@ def cache_key(predictor: Any, pparams: Any, arrays: tuple[np.ndarray, ...], deta
         digest.update(np.ascontiguousarray(np.asarray(leaf, dtype=float)).tobytes())
     digest.update(json.dumps(details, sort_keys=True, default=str).encode())
     return digest.hexdigest()[:24]
+
+
+_TRAINED: dict[str, tuple[Feedforward, dict[str, float]]] = {}
+_TRAINED_KEEP = 16
+
+
+def trained(key: str, train: Any) -> tuple[Feedforward, dict[str, float]]:
+    """``train()``'s network and report, computed once per process for each ``key`` (the 16 latest kept).
+
+    A memo of a pure computation, in memory: a controller reset again on the same reference
+    does not train again; the cache on disk is the pipeline's (`load_or_train_feedforward`).
+    """
+    if key not in _TRAINED:
+        while len(_TRAINED) >= _TRAINED_KEEP:
+            _TRAINED.pop(next(iter(_TRAINED)))
+        _TRAINED[key] = train()
+    return _TRAINED[key]
 
 
 def load_or_train_feedforward(folder: Path, key: str, train: Any) -> tuple[Feedforward, dict[str, float]]:

@@ -35,10 +35,9 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import Field
 
-from cnpc._jax import jnp
-from cnpc.control.base import Compiled, estimate_speeds, robot_frame_error, speed_estimate
-from cnpc.control.methods import frame_error
-from cnpc.robot import RobotParams, wheel_torques
+from cnpc._jax import float64, jnp
+from cnpc.control.base import Compiled, kanayama_law, robot_frame_error, speed_estimate
+from cnpc.robot import RobotParams, inverse_dynamics
 from cnpc.settings import Settings
 from cnpc.trajectory import Reference
 
@@ -57,21 +56,10 @@ class KanayamaSettings(Settings):
     ktheta: float = Field(8.0, ge=1e-3, le=1e4, description="k_θ, 1/m")
 
 
-def kanayama_law(error: Any, v_r: Any, w_r: Any, gains: Any, xp: Any = np) -> Any:
-    """Kanayama's law (5.214): the wanted ``[v_c, ω_c]`` from the robot-frame error (NumPy or ``xp``).
+def torque_stage(speeds: Any, target: Any, robot: RobotParams, sample_time: float, xp: Any = np) -> tuple[Any, Any]:
+    """Wheel torques that move body speeds ``[v, ω]`` to ``target`` in one sample, saturated (NumPy or ``xp``).
 
-    ``gains = (k_x, k_y, k_θ)``; ``v_r, w_r`` are the reference's speeds at t_k+1 (see the module docstring).
-    """
-    kx, ky, ktheta = gains[0], gains[1], gains[2]
-    v_c = v_r * xp.cos(error[2]) + kx * error[0]
-    w_c = w_r + v_r * (ky * error[1] + ktheta * xp.sin(error[2]))
-    return xp.stack([v_c, w_c])
-
-
-def inverse_dynamics(
-    speeds: np.ndarray, target: np.ndarray, robot: RobotParams, sample_time: float, xp: Any = np
-) -> tuple[np.ndarray, Any]:
-    """Wheel torques that move body speeds ``[v, ω]`` to ``target`` in one sample (NumPy or ``xp``).
+    `cnpc.robot.inverse_dynamics` of the change, each wheel then clipped to ±max_torque.
 
     Parameters
     ----------
@@ -89,17 +77,9 @@ def inverse_dynamics(
         ``[τ_R, τ_L]``, N m, each clipped to ±max_torque.
     saturated : bool
         Whether a wheel hit the limit (a boolean array with ``xp``).
-
-    Examples
-    --------
-    >>> robot = RobotParams()
-    >>> tau, _ = inverse_dynamics([0.0, 0.0], [0.01, 0.0], robot, 0.5)
-    >>> np.allclose(tau, 0.5 * robot.wheel_radius * robot.mass * 0.01 / 0.5)
-    True
     """
-    dv = (xp.asarray(target, dtype=float) - xp.asarray(speeds, dtype=float)) / sample_time
-    body = xp.stack([robot.mass * dv[0], robot.inertia * dv[1]])
-    tau = wheel_torques(body, robot, xp)
+    change = xp.asarray(target, dtype=float) - xp.asarray(speeds, dtype=float)
+    tau = inverse_dynamics(change, robot, sample_time, xp)
     clipped = xp.clip(tau, -robot.max_torque, robot.max_torque)
     saturated = xp.any(clipped != tau)
     return clipped, (bool(saturated) if xp is np else saturated)
@@ -125,8 +105,8 @@ def pure_step(args: tuple, carry: tuple, pose: Any, k: Any, *, robot: RobotParam
     ref_pose, v_ahead, w_ahead, gains = args
     last_pose, last_tau, started = carry
     speeds = jnp.where(started, speed_estimate(last_pose, pose, last_tau, robot, sample_time, jnp), 0.0)
-    target = kanayama_law(frame_error(ref_pose[k], pose), v_ahead[k], w_ahead[k], gains, jnp)
-    tau, saturated = inverse_dynamics(speeds, target, robot, sample_time, jnp)
+    target = kanayama_law(robot_frame_error(ref_pose[k], pose, jnp), v_ahead[k], w_ahead[k], gains, jnp)
+    tau, saturated = torque_stage(speeds, target, robot, sample_time, jnp)
     return (pose, tau, jnp.asarray(True)), tau, _info(target, speeds, saturated.astype(jnp.float64))
 
 
@@ -179,12 +159,6 @@ class KanayamaController:
         """Start on ``reference``; the robot is at rest at ``initial_pose``."""
         return KanayamaState(reference, np.asarray(initial_pose, dtype=float), np.zeros(2), False)
 
-    def estimate_speeds(self, state: KanayamaState, pose: np.ndarray) -> np.ndarray:
-        """Body speeds ``[v, ω]`` at this sample from the last two poses and the last torques."""
-        if not state.started:
-            return np.zeros(2)
-        return estimate_speeds(state.last_pose, pose, state.last_torques, self.robot, self.sample_time)
-
     def command(self, reference: Reference, pose: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Kanayama's law (5.214): wanted ``[v_c, ω_c]`` at t_k+1 and the robot-frame error at sample k."""
         e = robot_frame_error(reference.pose[k], pose)
@@ -200,12 +174,17 @@ class KanayamaController:
     def step(self, state: KanayamaState, pose: np.ndarray, k: int) -> tuple[KanayamaState, np.ndarray, dict]:
         """Torques for sample k from the measured pose q(k)."""
         pose = np.asarray(pose, dtype=float)
-        speeds = self.estimate_speeds(state, pose)
+        speeds = (
+            speed_estimate(state.last_pose, pose, state.last_torques, self.robot, self.sample_time)
+            if state.started
+            else np.zeros(2)
+        )
         target, _ = self.command(state.reference, pose, k)
-        tau, saturated = inverse_dynamics(speeds, target, self.robot, self.sample_time)
+        tau, saturated = torque_stage(speeds, target, self.robot, self.sample_time)
         info = {key: float(value) for key, value in _info(target, speeds, saturated).items()}
         return KanayamaState(state.reference, pose, tau, True), tau, info
 
+    @float64
     def compiled(self, state: KanayamaState) -> Compiled:
         """The step as `pure_step`, for the compiled loop; the gains travel as an argument."""
         ref = state.reference

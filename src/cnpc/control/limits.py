@@ -47,7 +47,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from cnpc._jax import jnp
-from cnpc.robot import RobotParams, wheel_torques
+from cnpc.robot import RobotParams, accelerations, inverse_dynamics
 
 
 @dataclass(frozen=True)
@@ -87,8 +87,7 @@ class SpeedLimits:
     def torques(self, s_hat: Any, s_end: Any) -> jnp.ndarray:
         """The held torques ``[τ_R, τ_L]`` that take ŝ to ``s_end`` in one sample (step 3)."""
         r = self.robot
-        body = jnp.stack([r.mass * (s_end[0] - s_hat[0]), r.inertia * (s_end[1] - s_hat[1])]) / self.ts
-        return jnp.clip(wheel_torques(body, r, jnp), -r.max_torque, r.max_torque)
+        return jnp.clip(inverse_dynamics(s_end - s_hat, r, self.ts, jnp), -r.max_torque, r.max_torque)
 
     def _speed(self, s_hat: Any, v_t: Any, w_end: Any) -> Any:
         r = self.robot
@@ -105,10 +104,7 @@ class SpeedLimits:
 
     def end_speeds(self, s_hat: Any, tau: Any) -> jnp.ndarray:
         """The body speeds a held torque pair ends the sample at (the plant without the disturbance)."""
-        r = self.robot
-        accel_v = (tau[0] + tau[1]) / (r.wheel_radius * r.mass)
-        accel_w = 0.5 * r.wheel_base * (tau[0] - tau[1]) / (r.wheel_radius * r.inertia)
-        return s_hat + self.ts * jnp.stack([accel_v, accel_w])
+        return s_hat + self.ts * jnp.stack(accelerations(tau[0], tau[1], self.robot))
 
     def govern(self, s_hat: Any, tau: Any) -> jnp.ndarray:
         """``tau`` made feasible: the torques to the reachable end speeds nearest the ones it asks for."""

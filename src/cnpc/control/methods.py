@@ -50,8 +50,9 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from cnpc._jax import jnp
+from cnpc.control.base import kanayama_law, robot_frame_error
 from cnpc.control.limits import SpeedLimits
-from cnpc.robot import RobotParams, body_speeds, wheel_speeds, wheel_torques
+from cnpc.robot import RobotParams, body_speeds, inverse_dynamics, wheel_speeds
 
 
 class Context(NamedTuple):
@@ -68,14 +69,6 @@ class Context(NamedTuple):
     tau_ref: jnp.ndarray  # (2,) the reference torques τ_ref(k+i)
     speeds: jnp.ndarray  # (2,) [v, ω] at k+i: estimated from the poses (`speed_estimate`) at i = 0, and after
     # it too without a limit; under one, the end speeds of the governed torques before (`predictive.rollout`)
-
-
-def frame_error(ref: jnp.ndarray, q: jnp.ndarray) -> jnp.ndarray:
-    """The robot-frame error (3.37, 5.14) in JAX, e_θ wrapped to (−π, π]: ``(3,)``."""
-    d = ref - q
-    c, s = jnp.cos(q[2]), jnp.sin(q[2])
-    e_theta = jnp.arctan2(jnp.sin(d[2]), jnp.cos(d[2]))
-    return jnp.stack([c * d[0] + s * d[1], -s * d[0] + c * d[1], e_theta])
 
 
 def step_set(p: jnp.ndarray, i: int, width: int, sets: int) -> jnp.ndarray:
@@ -144,7 +137,7 @@ class Pid:
         return -jnp.full(self.size(), self.gain_limit), jnp.full(self.size(), self.gain_limit)
 
     def feedback(self, p: jnp.ndarray, i: int, ctx: Context, carry: Any) -> tuple[jnp.ndarray, Any]:
-        raw = frame_error(ctx.ref, ctx.q)
+        raw = robot_frame_error(ctx.ref, ctx.q, jnp)
         scale = jnp.asarray(self.error_scale)
         e, e_prev = raw / scale, carry / scale
         gains = step_set(p, i, 9, self.sets).reshape(3, 3)  # rows x, y, θ; columns Kp, Ki, Kd
@@ -204,20 +197,15 @@ class InverseDynamics:
 
     def command(self, p: jnp.ndarray, ctx: Context) -> jnp.ndarray:
         """The velocity law (5.214): ``[v_c, ω_c]``."""
-        kx, ky, kt = self.base_gains(ctx.v_next) + p
-        e = frame_error(ctx.ref, ctx.q)
-        v_c = ctx.v_next * jnp.cos(e[2]) + kx * e[0]
-        w_c = ctx.w_next + ctx.v_next * (ky * e[1] + kt * jnp.sin(e[2]))
-        return jnp.stack([v_c, w_c])
+        gains = self.base_gains(ctx.v_next) + p
+        return kanayama_law(robot_frame_error(ctx.ref, ctx.q, jnp), ctx.v_next, ctx.w_next, gains, jnp)
 
     def feedback(self, p: jnp.ndarray, i: int, ctx: Context, carry: Any) -> tuple[jnp.ndarray, Any]:
         speeds = ctx.speeds
         target = self.command(step_set(p, i, 3, self.sets), ctx)
         # The reference torques already supply the reference's own change of speed.
         own = jnp.stack([ctx.v_next - ctx.v_r, ctx.w_next - ctx.w_r])
-        accel = (target - speeds - own) / self.ts
-        body = jnp.stack([self.robot.mass * accel[0], self.robot.inertia * accel[1]])
-        return wheel_torques(body, self.robot, jnp), carry
+        return inverse_dynamics(target - speeds - own, self.robot, self.ts, jnp), carry
 
     def shift(self, p: jnp.ndarray) -> jnp.ndarray:
         """The next sample's warm start: the same Δk, or the sets moved on by one, the last repeated."""

@@ -16,7 +16,7 @@ j = 0 … N−1.  The problem solved at sample k::
 in the world frame, the reference heading shifted by the multiple of 2π
 nearest the robot's heading.  x̂(k) is the measured pose with the speeds
 estimated from the pose history as every controller here sees them
-(`cnpc.control.base.estimate_speeds`).  The model knows the robot's
+(`cnpc.control.base.speed_estimate`).  The model knows the robot's
 parameters but not the disturbance, unless ``model_disturbance`` gives it the
 known τ_d(t).  IPOPT solves it through ``casadi.nlpsol``, built once per
 controller (not per sample), warm-started from the previous solution shifted
@@ -37,7 +37,7 @@ import casadi as ca
 import numpy as np
 from pydantic import Field
 
-from cnpc.control.base import estimate_speeds
+from cnpc.control.base import speed_estimate
 from cnpc.robot import Disturbance, RobotParams, rk4_substep, state_derivative
 from cnpc.settings import Settings
 from cnpc.trajectory import Reference
@@ -206,7 +206,7 @@ class NmpcController:
         pose = np.asarray(pose, dtype=float)
         n = self.settings.horizon
         speeds = (
-            estimate_speeds(state.last_pose, pose, state.last_torques, self.robot, self.sample_time)
+            speed_estimate(state.last_pose, pose, state.last_torques, self.robot, self.sample_time)
             if state.started
             else np.zeros(2)
         )

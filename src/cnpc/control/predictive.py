@@ -86,9 +86,9 @@ import numpy as np
 
 from cnpc._jax import jax, jnp
 from cnpc.control import feedforward as ffw
-from cnpc.control.base import speed_estimate
+from cnpc.control.base import robot_frame_error, speed_estimate
 from cnpc.control.limits import SpeedLimits
-from cnpc.control.methods import Context, frame_error
+from cnpc.control.methods import Context
 from cnpc.control.optimiser import gradient_steps, levenberg_marquardt
 from cnpc.geometry import mean_speeds
 from cnpc.robot import wheel_speeds
@@ -248,7 +248,7 @@ def rollout(
             q_next, s = cfg.predictor.one_step(pparams, s, qp, q, tp, tau)
         else:
             q_next, s = _thesis_step(cfg, pparams, s, qp, q, tp, tau)
-        e = frame_error(ref[i + 1], q_next)
+        e = robot_frame_error(ref[i + 1], q_next, jnp)
         pose_res.append(e / jnp.asarray(num.error_scale) if cfg.scaled else e)
         mean = mean_speeds(q, q_next, cfg.ts, jnp)
         if cfg.speed_weight > 0:
@@ -324,7 +324,7 @@ def problem(
     w = jax.lax.dynamic_slice_in_dim(track.w, k, H + 1)
     tau_ff = ffw.sequence(state.ff, ref, state.ff_prev)
     start = (recurrent, q_prev, pose, state.tau_prev)
-    e_prev = jnp.where(started, state.e_prev, frame_error(ref[0], pose))
+    e_prev = jnp.where(started, state.e_prev, robot_frame_error(ref[0], pose, jnp))
 
     def roll(p):
         return rollout(cfg, p, pparams, start, ref, v, w, tau_ff, e_prev, state.p, values=num)
@@ -399,7 +399,7 @@ def step(
         if cfg.ff_leak > 0:  # σ-modification: the on-line weights leak back towards the off-line ones
             params = jax.tree.map(lambda w, w0: w + num.ff_leak * (w0 - w), ff.params, state.ff_offline.params)
             ff = ff._replace(params=params)
-    e_now = frame_error(ref[0], pose)
+    e_now = robot_frame_error(ref[0], pose, jnp)
     new = State(
         prob.pparams, prob.recurrent, prob.q_prev, pose, state.tau_prev, tau, ff, tau_ff[0], state.ff_prev,
         cfg.method.shift(sol.p), e_now, state.ff_offline,
@@ -487,7 +487,7 @@ def pad_track(reference: Any, robot: Any, extra: int) -> Track:
         return np.concatenate([a, np.repeat(a[-1:], extra, axis=0)])
 
     speeds = pad(reference.v), pad(reference.w)
-    tau_id = ffw.inverse_dynamics_torques(*speeds, robot, ts)  # no acceleration past the end
+    tau_id = ffw.reference_torques(*speeds, robot, ts)  # no acceleration past the end
     weight = pad(ffw.corner_weights(reference.samples, reference.corners))
     pose = np.concatenate([reference.pose, np.stack(poses[1:])])
     return Track(*(jnp.asarray(a) for a in (pose, *speeds, tau_id, weight)))

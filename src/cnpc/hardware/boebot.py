@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -241,10 +242,14 @@ def write_export(
     wheel_radius: float,
     name: str,
     target: Path,
+    draw: Callable[[ServoTable, Path], None],
     curve: ServoCurve | None = None,
     reverse: bool = False,
 ) -> Export:
     """Write the program for wheel ``speeds`` (K, 2) to ``target`` (``.bs2``), its table (``.csv``) and plot (``.png``).
+
+    ``draw(table, path)`` writes the table's figure as PNG to ``path`` (the pipeline passes
+    `cnpc.plots.plot_servo_table`'s; this module draws nothing itself).
 
     The three files are written whole or not at all, and a file in their
     place is replaced only if cnpc wrote it and nobody has changed it since
@@ -257,8 +262,6 @@ def write_export(
         A program that would not fit in the EEPROM, or an output path that
         cannot be written or holds a file cnpc did not write.
     """
-    from cnpc.plots import plot_servo_table
-
     if target.suffix.lower() != ".bs2":
         raise ExportError(f"{target}: the program file must end in .bs2")
     try:
@@ -273,7 +276,6 @@ def write_export(
             raise ExportError(
                 f"{path}: exists and was not written by cnpc (or was changed since); choose another --out"
             )
-    figure = plot_servo_table(table, title=f"{name}: PULSOUT duration arguments").figure
     staged: list[tuple[Path, Path]] = []
 
     def undo() -> None:
@@ -285,7 +287,7 @@ def write_export(
             target.parent.mkdir(parents=True, exist_ok=True)
             for final, writer in (
                 (csv_path, lambda p: p.write_text(table.to_csv())),
-                (png_path, lambda p: figure.savefig(p, dpi=110, format="png")),
+                (png_path, lambda p: draw(table, p)),
                 (target, lambda p: p.write_text(program)),
             ):
                 fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", dir=final.parent)

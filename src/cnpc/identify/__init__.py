@@ -11,15 +11,14 @@ The package's files follow the learner's stages:
 ``training``   `train`: excitation, both stages, validation (`TrainingReport`)
 ``cache``      `load_or_train`, keyed on everything that changes a training
 ``sizing``     Appendix G's hidden-layer sizing (`select_size`)
-``online``     the on-line update in the loop (`OnlineLearner`, `online_step`)
 
 The form of the network (``"body"`` or ``"thesis"``, `cnpc.nn.posture.FORMS`)
-is one object chosen once from the settings and handed to every stage.
+is one object chosen once from the settings and handed to every stage.  The on-line update in the
+loop is the predictor's (`cnpc.control.predictor.IdentifierPredictor.learn`).
 """
 
 from cnpc.identify.cache import cache_key, cache_path, default_cache_dir, load_or_train
 from cnpc.identify.model import FILE_VERSION, Identifier, IdentifierError, initial_model
-from cnpc.identify.online import OnlineLearner, online_step
 from cnpc.identify.patterns import Patterns, pose_mse
 from cnpc.identify.settings import IdentifierSettings
 from cnpc.identify.sizing import SizeSelection, select_size
@@ -32,7 +31,6 @@ __all__ = [
     "Identifier",
     "IdentifierError",
     "IdentifierSettings",
-    "OnlineLearner",
     "Patterns",
     "SizeSelection",
     "TrainingReport",
@@ -42,7 +40,6 @@ __all__ = [
     "evaluate",
     "initial_model",
     "load_or_train",
-    "online_step",
     "pose_mse",
     "predictions",
     "select_size",

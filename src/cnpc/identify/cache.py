@@ -6,7 +6,7 @@ import hashlib
 import json
 from pathlib import Path
 
-from cnpc._jax import default_cache_dir
+from cnpc._jax import default_cache_dir, float64
 from cnpc.identify.model import FILE_VERSION, Identifier
 from cnpc.identify.series import Progress
 from cnpc.identify.settings import IdentifierSettings
@@ -33,6 +33,7 @@ def cache_path(plant: Plant, settings: IdentifierSettings, seed: int, cache_dir:
     return (cache_dir or default_cache_dir()) / "identifiers" / f"{cache_key(plant, settings, seed)}.npz"
 
 
+@float64
 def load_or_train(
     plant: Plant,
     settings: IdentifierSettings,

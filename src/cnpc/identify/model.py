@@ -18,7 +18,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import Field, ValidationError
 
-from cnpc._jax import jax, jnp
+from cnpc._jax import float64, jax, jnp
 from cnpc.errors import CnpcError
 from cnpc.identify.patterns import Patterns
 from cnpc.identify.settings import IdentifierSettings
@@ -78,6 +78,7 @@ class Identifier:
         """Hidden units."""
         return int(self.model.alpha.shape[0])
 
+    @float64
     def initial_state(self) -> ElmanState:
         """The recurrent state before the first sample."""
         return zero_state(self.hidden)
@@ -92,6 +93,7 @@ class Identifier:
         if sample_time is not None and sample_time != self.sample_time:
             raise IdentifierError(f"identifier was trained for Ts = {self.sample_time} s, not {sample_time} s")
 
+    @float64
     def predict(
         self, state: ElmanState, q_prev: np.ndarray, q: np.ndarray, tau_prev: np.ndarray, taus: np.ndarray
     ) -> tuple[np.ndarray, ElmanState]:
@@ -115,6 +117,7 @@ class Identifier:
         return save_npz(target, header=np.array(json.dumps(header, allow_nan=False)), **arrays)
 
     @classmethod
+    @float64
     def load(cls, path: str | Path, robot: RobotParams | None = None, sample_time: float | None = None) -> Identifier:
         """Read an identifier file; refuse a corrupt one, or one trained for another robot.
 
@@ -192,6 +195,7 @@ def _normalisation(form: posture.Form, patterns: Patterns, ts: float) -> tuple[n
     return (*stats(inputs), *stats(targets))
 
 
+@float64
 def initial_model(
     settings: IdentifierSettings, patterns: Patterns, ts: float, seed: int, draw: int = 0
 ) -> posture.PostureModel:

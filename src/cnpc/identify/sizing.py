@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from cnpc._jax import float64
 from cnpc.identify.settings import IdentifierSettings
 from cnpc.identify.training import train
 from cnpc.robot import Plant
@@ -17,6 +18,7 @@ class SizeSelection:
     picked: int
 
 
+@float64
 def select_size(
     plant: Plant, settings: IdentifierSettings, seed: int, largest: int | None = None, tolerance: float = 2.0
 ) -> SizeSelection:

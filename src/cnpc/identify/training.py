@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from cnpc._jax import jax
+from cnpc._jax import float64, jax
 from cnpc.identify.batch import train_parallel_lm, train_series_lm
 from cnpc.identify.model import Identifier, IdentifierError
 from cnpc.identify.parallel import train_parallel
@@ -65,6 +65,7 @@ def _last(curve: np.ndarray) -> float | None:
     return float(finite[-1]) if finite.size else None
 
 
+@float64
 def train(
     plant: Plant,
     settings: IdentifierSettings,

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from cnpc._jax import jax, jnp
+from cnpc._jax import float64, jax, jnp
 from cnpc.geometry import mean_speeds
 from cnpc.identify.model import rollout_jit
 from cnpc.identify.patterns import Patterns
@@ -40,6 +40,7 @@ def window_predictions(form: posture.Form, ts: float, window: int, model, data, 
     return jax.vmap(one)(starts)
 
 
+@float64
 def predictions(
     form: posture.Form, ts: float, model: posture.PostureModel, patterns: Patterns, window: int = 5
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -69,12 +70,14 @@ def window_errors(windows: np.ndarray, patterns: Patterns) -> np.ndarray:
     return windows - np.stack([patterns.q_next[s : s + n] for s in range(windows.shape[0])])
 
 
+@float64
 def window_mse(form: posture.Form, ts: float, model: posture.PostureModel, patterns: Patterns, window: int) -> float:
     """(4.10) pooled over every free-run window of ``window`` samples."""
     _, windows, _ = predictions(form, ts, model, patterns, window)
     return float(np.mean(np.sum(window_errors(windows, patterns) ** 2, axis=-1)))
 
 
+@float64
 def evaluate(
     form: posture.Form, ts: float, model: posture.PostureModel, patterns: Patterns, window: int = 5
 ) -> dict[str, Any]:

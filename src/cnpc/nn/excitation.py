@@ -24,7 +24,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from cnpc.geometry import wrap_angle
-from cnpc.robot import Plant, wheel_torques
+from cnpc.robot import Plant, inverse_dynamics
 from cnpc.settings import Settings
 
 
@@ -154,8 +154,7 @@ def excite(plant: Plant, samples: int, settings: ExcitationSettings, seed: int) 
                 w_target = settings.max_turn * float(np.clip(bearing, -1.0, 1.0))
             dv = settings.gain * (v_set[k] - s[3]) + rng.normal(0.0, settings.dither[0])
             dw = settings.gain * (w_target - s[4]) + rng.normal(0.0, settings.dither[1])
-            body = np.array([robot.mass * dv / ts, robot.inertia * dw / ts])
-            tau = np.clip(wheel_torques(body, robot), -limit, limit)
+            tau = np.clip(inverse_dynamics(np.array([dv, dw]), robot, ts), -limit, limit)
         else:
             tau = np.clip(open_loop[k], -limit, limit)
         torques[k] = tau

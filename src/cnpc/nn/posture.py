@@ -73,8 +73,7 @@ class Form(ABC):
     A form is chosen once (`FORMS`) and handed to every stage, which never asks
     which form it holds.  Forms are hashable, so jit-compiled functions take
     them as static arguments.  Every method works on JAX arrays (``xp=jnp``,
-    the default) and, with ``xp=numpy``, on NumPy arrays (the on-line learner's
-    path, `cnpc.identify.online`).
+    the default) and, with ``xp=numpy``, on NumPy arrays.
 
     Attributes
     ----------
