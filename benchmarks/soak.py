@@ -65,9 +65,9 @@ def soak(kind: str, samples: int, window: int = WINDOW) -> dict[str, float | boo
     wall = time.perf_counter() - start
     rss_end = rss_mb()
     steps = np.asarray(run.step_seconds)
-    seen = np.asarray(run.info["identifier_error"])
+    seen = np.asarray(run.info.identifier_error)
     error = np.hypot(*(run.reference.pose[:, :2] - run.pose[:, :2]).T)
-    finite = all(np.all(np.isfinite(np.asarray(v, dtype=float))) for v in run.info.values())
+    finite = all(np.all(np.isfinite(np.asarray(v, dtype=float))) for v in run.info.figures().values())
     finite = finite and np.all(np.isfinite(run.pose)) and np.all(np.isfinite(run.torques))
     first, last = slice(10, window), slice(samples - window, samples)
     figures = {

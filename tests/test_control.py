@@ -13,7 +13,7 @@ from cnpc.control import (
     build_controller,
     robot_frame_error,
 )
-from cnpc.control.base import speed_estimate
+from cnpc.control.base import Diagnostics, speed_estimate
 from cnpc.control.kanayama import torque_stage
 from cnpc.pipeline import build_plant
 from cnpc.robot import Disturbance, Plant, RobotParams
@@ -54,7 +54,7 @@ class TestControllerContract:
         assert tau[0] + tau[1] > 0
         assert np.sign(tau[0] - tau[1]) == np.sign(ref.w[1])
 
-    def test_step_returns_bounded_finite_torques_and_flat_info(self, scenario):
+    def test_step_returns_bounded_finite_torques_and_its_diagnostics(self, scenario):
         ctrl = self.build(scenario)
         ref = scenario.reference()
         state = ctrl.reset(ref, np.array(scenario.initial_pose))
@@ -62,7 +62,8 @@ class TestControllerContract:
         for k in range(3):
             state, tau, info = ctrl.step(state, pose, k)
             assert tau.shape == (2,) and np.all(np.isfinite(tau))
-            assert all(isinstance(v, float) for v in info.values())
+            assert isinstance(info, Diagnostics) and info.figures()
+            assert all(np.ndim(v) == 0 and np.isfinite(v) for v in info.figures().values())
 
     def test_step_does_not_mutate_its_inputs(self, scenario):
         ctrl = self.build(scenario)
@@ -148,3 +149,14 @@ def test_starting_at_rest_on_a_straight_reference_converges_onto_it():
     peaks = [error[k : k + 3].max() for k in range(1, 16, 3)]
     assert np.all(np.diff(peaks) < 0)
     assert error[-1] < 1e-4
+
+
+def test_diagnostics_are_a_typed_record_that_stacks_by_sample():
+    rows = [Diagnostics.of({"cost": c, "v_estimate": 0.1 * c}, {"kp_x": 2.0 * c}) for c in (1.0, 2.0, 3.0)]
+    run = Diagnostics.stack(rows)
+    np.testing.assert_array_equal(run.cost, [1.0, 2.0, 3.0])
+    np.testing.assert_array_equal(run.tuned["kp_x"], [2.0, 4.0, 6.0])
+    assert run.lyapunov is None and sorted(run.figures()) == ["cost", "kp_x", "v_estimate"]
+    assert Diagnostics.stack([]) == Diagnostics()
+    with pytest.raises(TypeError):
+        Diagnostics.of({"cots": 1.0})  # a misspelt figure is an error, not a silent new key

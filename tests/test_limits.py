@@ -139,8 +139,8 @@ def test_the_predicted_wheel_speeds_stay_within_the_bound(kind):
         }
     )
     w_max = 0.95 * 0.165
-    assert np.all(run.info["wheel_limit"] == pytest.approx(w_max))
-    assert np.max(run.info["predicted_wheel_peak"]) <= w_max + 3e-3
+    assert np.all(run.info.wheel_limit == pytest.approx(w_max))
+    assert np.max(run.info.predicted_wheel_peak) <= w_max + 3e-3
     assert run.metrics["peak"]["wheel_speed"] <= w_max + 0.01  # the disturbance moves a wheel ≤ 0.005 m/s
 
 
@@ -197,7 +197,7 @@ def test_a_controller_limit_holds_on_the_unlimited_plant(default_identifier):
     # governor alone keeps the wheels below the bound, within what the disturbance adds in a sample.
     run = cnpc.run({"controller": {"max_wheel_speed": 0.15}, "simulation": {"samples": 30}})
     assert run.metrics["peak"]["wheel_speed"] <= 0.15 + 0.01
-    assert np.max(run.info["predicted_wheel_peak"]) < 0.2  # the identifier's poses agree within its error
+    assert np.max(run.info.predicted_wheel_peak) < 0.2  # the identifier's poses agree within its error
 
 
 # Issue 16's targets under the servos' limit (N = 5, the default identifier, disturbance on): position MSE

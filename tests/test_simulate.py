@@ -22,8 +22,8 @@ def test_record_has_one_row_per_sample(results):
     assert r.pose.shape == (100, 3) and r.torques.shape == (100, 2) and r.speeds.shape == (100, 2)
     np.testing.assert_allclose(r.pose[0], [0.75, -0.25, np.pi / 2])
     np.testing.assert_allclose(r.speeds[0], 0.0)
-    assert set(r.info) >= {"cost", "predicted_x", "predicted_y", "tau_ref_right"}
-    assert r.info["cost"].shape == (100,)
+    assert set(r.info.figures()) >= {"cost", "predicted_x", "predicted_y", "tau_ref_right"}
+    assert r.info.cost.shape == (100,)
 
 
 # The targets for the default (the neural methodology, N = 5, on the default identifier, seed 0):
@@ -70,9 +70,10 @@ def _written_out(scenario):
 def _same_run(a, b, tol=1e-9):
     for name in ("pose", "speeds", "torques"):
         np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=0, atol=tol, err_msg=name)
-    assert sorted(a.info) == sorted(b.info)
-    for key in a.info:
-        np.testing.assert_allclose(a.info[key], b.info[key], rtol=0, atol=tol, err_msg=key)
+    a_info, b_info = a.info.figures(), b.info.figures()
+    assert sorted(a_info) == sorted(b_info)
+    for key in a_info:
+        np.testing.assert_allclose(a_info[key], b_info[key], rtol=0, atol=tol, err_msg=key)
 
 
 @pytest.mark.parametrize("kind", TARGETS)
@@ -118,7 +119,7 @@ def test_new_weights_rates_and_gains_reuse_the_compiled_loop():
 
 
 def test_the_compiled_loop_feeds_progress_in_chunks_and_checks_the_torques():
-    from cnpc.control.base import Compiled
+    from cnpc.control.base import Compiled, Diagnostics
     from cnpc.robot import Disturbance, Plant, PlantError, RobotParams
     from cnpc.simulate import CHUNK, simulate
     from cnpc.trajectory import circle
@@ -134,9 +135,9 @@ def test_the_compiled_loop_feeds_progress_in_chunks_and_checks_the_torques():
         def compiled(self, state):
             def step(args, carry, pose, k):
                 tau = jnp.where(k >= 30, jnp.nan, 1e-3) * jnp.ones(2)
-                return carry, tau, {"k": k.astype(float)}
+                return carry, tau, {"cost": k.astype(float)}  # the sample, in any figure
 
-            return Compiled(step, (), jnp.zeros(()), dict)
+            return Compiled(step, (), jnp.zeros(()), Diagnostics.of)
 
     from cnpc._jax import jnp
 
@@ -146,7 +147,7 @@ def test_the_compiled_loop_feeds_progress_in_chunks_and_checks_the_torques():
         simulate(plant, Broken(), ref, ref.pose[0], progress=done.append)
     assert done == [CHUNK, 2 * CHUNK, 60]
     run = simulate(plant, Broken(), circle(samples=30), ref.pose[0])
-    np.testing.assert_array_equal(run.info["k"], np.arange(30))  # the last chunk's extra samples dropped
+    np.testing.assert_array_equal(run.info.cost, np.arange(30))  # the last chunk's extra samples dropped
 
 
 @pytest.mark.parametrize("case", ["lemniscate", "circle", "square"])
@@ -243,12 +244,12 @@ def test_tuned_gains_are_plotted(default_identifier):
     result = cnpc.run({"simulation": {"samples": 12}, "controller": {"kind": "pid"}})
     top, bottom = plot_tuning(result)
     assert len(top.lines) == 9  # Kp, Ki, Kd for x, y, θ (Figs. 5.23–5.24)
-    np.testing.assert_allclose(top.lines[0].get_ydata(), result.info["kp_x"])
+    np.testing.assert_allclose(top.lines[0].get_ydata(), result.info.tuned["kp_x"])
     assert len(bottom.lines) == 2
     neural = cnpc.run({"simulation": {"samples": 12}})
     top, _ = plot_tuning(neural)  # the neural methodology tunes its feedback torques
     assert len(top.lines) == 2
-    fb = neural.torques[:, 0] - neural.info["tau_ref_right"]
+    fb = neural.torques[:, 0] - neural.info.tau_ref_right
     np.testing.assert_allclose(top.lines[0].get_ydata(), fb)
 
 

@@ -18,6 +18,7 @@ import numpy as np
 from cnpc.geometry import Obstacle, footprint, polygon_distance, polygons_overlap, wrap_angle
 
 if TYPE_CHECKING:
+    from cnpc.control.base import Diagnostics
     from cnpc.record import Record
     from cnpc.robot import RobotParams
 
@@ -121,13 +122,13 @@ def _replans(result: Record, errors: np.ndarray) -> list[dict[str, Any]]:
     return [{**d.to_dict(), "window_mse": mse(errors[d.start : d.end + 1])} for d in result.plan.detours]
 
 
-def _solver_metrics(info: dict[str, np.ndarray]) -> dict[str, float | int] | None:
+def _solver_metrics(info: Diagnostics) -> dict[str, float | int] | None:
     """Failures and median iterations of a controller that solves a problem each sample (the NMPC peer)."""
-    if "solver_success" not in info:
+    if info.solver_success is None:
         return None
     return {
-        "failures": int(np.sum(info["solver_success"] < 0.5)),
-        "iterations_median": float(np.median(info["solver_iterations"])),
+        "failures": int(np.sum(info.solver_success < 0.5)),
+        "iterations_median": float(np.median(info.solver_iterations)),
     }
 
 

@@ -24,7 +24,6 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Polygon
 
-from cnpc.control.adaptive import TUNED
 from cnpc.geometry import footprint
 from cnpc.metrics import world_errors
 
@@ -141,9 +140,9 @@ def plot_speeds(result: Record, axes: tuple[Axes, Axes] | None = None) -> tuple[
         for sign in (1, -1):
             top.axhline(sign * result.robot.max_speed, color="tab:red", linestyle=":", linewidth=1,
                         label="servo limit" if sign > 0 else None)  # fmt: skip
-    if "wheel_limit" in result.info:  # a predictive controller's own bound, w_max
+    if result.info.wheel_limit is not None:  # a predictive controller's own bound, w_max
         for sign in (1, -1):
-            top.axhline(sign * float(result.info["wheel_limit"][0]), color="tab:orange", linestyle="-.",
+            top.axhline(sign * float(result.info.wheel_limit[0]), color="tab:orange", linestyle="-.",
                         linewidth=1, label="w_max (controller)" if sign > 0 else None)  # fmt: skip
     top.set_ylabel("speed (m/s)")
     top.set_title(f"{result.reference.name}: speeds")
@@ -233,20 +232,20 @@ def plot_tuning(result: Record, axes: tuple[Axes, Axes] | None = None) -> tuple[
     if axes is None:
         axes = Figure(figsize=(6.0, 5.0), layout="constrained").subplots(2, 1, sharex=True)
     top, bottom = axes
-    for key in TUNED.get(result.controller, []):
-        if key in result.info:
-            top.plot(result.t, result.info[key], label=key)
-    if "lyapunov" in result.info:
-        top.plot(result.t, result.info["lyapunov"], "--", color="black", label="V (5.217)")
-    if result.controller not in TUNED and "tau_ref_right" in result.info:
-        for i, wheel in enumerate(("right", "left")):
-            top.plot(result.t, result.torques[:, i] - result.info[f"tau_ref_{wheel}"], label=f"τ_fb {wheel} (N m)")
+    info = result.info
+    for key, gains in info.tuned.items():
+        top.plot(result.t, gains, label=key)
+    if info.lyapunov is not None:
+        top.plot(result.t, info.lyapunov, "--", color="black", label="V (5.217)")
+    if not info.tuned and info.tau_ref_right is not None:
+        for i, (wheel, tau_ref) in enumerate((("right", info.tau_ref_right), ("left", info.tau_ref_left))):
+            top.plot(result.t, result.torques[:, i] - tau_ref, label=f"τ_fb {wheel} (N m)")
     top.set_title(f"{result.reference.name}: tuned parameters ({result.controller})")
     top.grid(True, alpha=0.3)
     if top.lines:
         top.legend(fontsize="x-small", ncol=3)
-    bottom.semilogy(result.t, np.maximum(result.info["cost_start"], 1e-12), label="J at the warm start")
-    bottom.semilogy(result.t, np.maximum(result.info["cost"], 1e-12), label="J after the solve")
+    bottom.semilogy(result.t, np.maximum(info.cost_start, 1e-12), label="J at the warm start")
+    bottom.semilogy(result.t, np.maximum(info.cost, 1e-12), label="J after the solve")
     bottom.set_xlabel("t (s)")
     bottom.set_ylabel("cost")
     bottom.grid(True, alpha=0.3)
@@ -265,7 +264,7 @@ def plot_run(result: Record, directory: str | Path | None = None) -> dict[str, F
         "torques": plot_torques(result).figure,
         "speeds": plot_speeds(result)[0].figure,
     }
-    if "cost" in result.info and "cost_start" in result.info:
+    if result.info.cost is not None and result.info.cost_start is not None:
         figures["tuning"] = plot_tuning(result)[0].figure
     if directory is not None:
         out = Path(directory)

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from cnpc.cognition.planner import PlanResult
+from cnpc.control.base import Diagnostics
 from cnpc.geometry import Obstacle
 from cnpc.robot import RobotParams, wheel_speeds
 from cnpc.trajectory import Reference
@@ -36,8 +37,8 @@ class Record:
         [τ_R, τ_L] applied over [t_k, t_k+1), N m.
     step_seconds : numpy.ndarray, shape (K,)
         Wall time of each controller step, s.
-    info : dict of str to numpy.ndarray (K,)
-        The controller's per-sample diagnostics.
+    info : Diagnostics
+        The controller's per-sample diagnostics (`cnpc.control.base.Diagnostics`), each (K,).
     robot : RobotParams
     controller : str
         The controller's name.
@@ -56,7 +57,7 @@ class Record:
     speeds: np.ndarray
     torques: np.ndarray
     step_seconds: np.ndarray
-    info: dict[str, np.ndarray]
+    info: Diagnostics
     robot: RobotParams
     controller: str
     obstacles: tuple[Obstacle, ...] = ()

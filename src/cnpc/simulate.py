@@ -34,7 +34,7 @@ import numpy as np
 
 from cnpc import programs
 from cnpc._jax import float64, jax, jnp
-from cnpc.control.base import Compiled, Controller
+from cnpc.control.base import Compiled, Controller, Diagnostics
 from cnpc.geometry import Obstacle
 from cnpc.record import Record
 from cnpc.robot import Plant, PlantError
@@ -102,7 +102,7 @@ def _written_loop(plant: Plant, controller: Controller, ctrl_state: Any, state: 
     """The loop as a Python ``for``: (pose, speeds, torques, step_seconds, info), one row a sample."""
     ts = plant.sample_time
     pose, speeds, torques, step_seconds = np.empty((K, 3)), np.empty((K, 2)), np.empty((K, 2)), np.empty(K)
-    info: dict[str, list[float]] = {}
+    rows: list[Diagnostics] = []
     for k in range(K):
         pose[k], speeds[k] = state[:3], state[3:]
         start = time.perf_counter()
@@ -110,12 +110,11 @@ def _written_loop(plant: Plant, controller: Controller, ctrl_state: Any, state: 
         tau = np.asarray(tau, dtype=float)
         step_seconds[k] = time.perf_counter() - start
         torques[k] = tau
-        for key, value in step_info.items():
-            info.setdefault(key, []).append(value)
+        rows.append(step_info)
         state = plant.step(state, tau, k * ts)
         if progress is not None:
             progress(k + 1)
-    return pose, speeds, torques, step_seconds, {key: np.asarray(v, dtype=float) for key, v in info.items()}
+    return pose, speeds, torques, step_seconds, Diagnostics.stack(rows)
 
 
 CHUNK = 25
@@ -206,5 +205,4 @@ def _compiled_loop(plant: Plant, pure: Compiled, state: np.ndarray, K: int, prog
             progress(min(K, (c + 1) * length))
     states, taus, raw = jax.tree.map(lambda *a: np.concatenate(a)[:K], *rows)
     check_torques(taus, plant.sample_time)
-    info = {key: np.asarray(value, dtype=float) for key, value in pure.rows(raw).items()}
-    return states[:, :3], states[:, 3:], taus, np.concatenate(seconds)[:K], info
+    return states[:, :3], states[:, 3:], taus, np.concatenate(seconds)[:K], pure.rows(raw)

@@ -263,7 +263,7 @@ def _chunk(side_data: dict[str, Any], members: list[dict[str, Any]]) -> list[Res
         except CnpcError as exc:
             results.append(("failed", str(exc), None, None))
             continue
-        info = {k: np.asarray(v, dtype=float) for k, v in pure.rows(jax.tree.map(itemgetter(lane), raw)).items()}
+        info = pure.rows(jax.tree.map(itemgetter(lane), raw))
         result = Record(
             reference=reference, pose=states[lane, :, :3], speeds=states[lane, :, 3:], torques=taus[lane],
             step_seconds=step_seconds, info=info, robot=robot, controller=controller.name,

@@ -20,7 +20,7 @@ from pydantic import Field, field_validator
 from cnpc._jax import float64, jax, jnp
 from cnpc.control import feedforward as ffw
 from cnpc.control import methods, predictive
-from cnpc.control.base import Compiled
+from cnpc.control.base import Compiled, Diagnostics
 from cnpc.control.limits import SpeedLimits
 from cnpc.control.predictor import make_predictor
 from cnpc.identify.model import Identifier
@@ -439,12 +439,11 @@ class PredictiveController:
         return {"state": state, "track": track, "step": predictive.compiled_step(cfg), "cfg": cfg}
 
     @float64
-    def step(self, state: dict[str, Any], pose: np.ndarray, k: int) -> tuple[dict[str, Any], np.ndarray, dict]:
+    def step(self, state: dict[str, Any], pose: np.ndarray, k: int) -> tuple[dict[str, Any], np.ndarray, Diagnostics]:
         """Torques for sample k from the measured pose q(k)."""
         new, tau, raw = state["step"](state["state"], np.asarray(pose, dtype=float), k, state["track"])
         tau, raw = jax.device_get((tau, raw))  # one transfer, not one per figure
-        info = {key: float(value) for key, value in self.flatten(state["cfg"], raw).items()}
-        return {**state, "state": new}, np.asarray(tau), info
+        return {**state, "state": new}, np.asarray(tau), self.flatten(state["cfg"], raw)
 
     @float64
     def compiled(self, state: dict[str, Any]) -> Compiled:
@@ -455,29 +454,28 @@ class PredictiveController:
             partial(self.flatten, cfg), restart,
         )  # fmt: skip
 
-    def flatten(self, cfg: predictive.Config, raw: dict) -> dict[str, np.ndarray]:
-        """The step's info as flat arrays: cost, predicted poses, the methodology's tuned parameters.
+    def flatten(self, cfg: predictive.Config, raw: dict) -> Diagnostics:
+        """The step's info as `Diagnostics`: cost, predicted poses, the methodology's tuned parameters.
 
         ``raw`` is one sample's info (each figure 0-d) or the compiled loop's, stacked over samples
         (each with a leading axis K).
         """
         keys = ("cost", "cost_start", "steps_kept", "outside_envelope", "predicted_wheel_peak")
-        keys += ("wheel_limit", "identifier_error")
-        info = {key: np.asarray(raw[key], dtype=float) for key in keys if key in raw}
-        info["tau_ref_right"] = np.asarray(raw["tau_ref_right"], dtype=float)
-        info["tau_ref_left"] = np.asarray(raw["tau_ref_left"], dtype=float)
+        keys += ("wheel_limit", "identifier_error", "tau_ref_right", "tau_ref_left")
+        figures = {key: raw[key] for key in keys if key in raw}
         last = np.asarray(raw["predicted"], dtype=float)[..., -1, :]
-        info["predicted_x"], info["predicted_y"], info["predicted_theta"] = last[..., 0], last[..., 1], last[..., 2]
+        figures["predicted_x"], figures["predicted_y"], figures["predicted_theta"] = np.moveaxis(last, -1, 0)
         p = np.asarray(raw["params"], dtype=float)
+        tuned = {}
         if isinstance(cfg.method, methods.Pid):
-            info.update(zip(TUNED["pid"], np.moveaxis(p[..., :9], -1, 0), strict=True))  # the set applied
+            tuned = dict(zip(TUNED["pid"], np.moveaxis(p[..., :9], -1, 0), strict=True))  # the set applied
         elif isinstance(cfg.method, methods.InverseDynamics):
             p = p[..., :3]  # the set applied
             gains = np.asarray(cfg.method.gains) + p
-            info.update(zip(TUNED["inverse-dynamics"], np.moveaxis(gains, -1, 0), strict=True))
-            info["dk_x"], info["dk_y"], info["dk_theta"] = np.moveaxis(p, -1, 0)
-            info["lyapunov"] = methods.lyapunov(np.asarray(raw["error"]), gains[..., 1])
-        return info
+            tuned = dict(zip(TUNED["inverse-dynamics"], np.moveaxis(gains, -1, 0), strict=True))
+            figures["dk_x"], figures["dk_y"], figures["dk_theta"] = np.moveaxis(p, -1, 0)
+            figures["lyapunov"] = methods.lyapunov(np.asarray(raw["error"]), gains[..., 1])
+        return Diagnostics.of(figures, tuned)
 
 
 def restart(state: predictive.State, pose: Any) -> predictive.State:

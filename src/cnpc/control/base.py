@@ -7,9 +7,10 @@ sample time, then driven by the closed loop (`cnpc.simulate`) as::
     for k in range(K):
         state, torques, info = controller.step(state, measured_pose, k)
 
-``torques`` is ``[τ_R, τ_L]`` in N m, held over the next sample; ``info`` is a
-flat mapping of floats for the record and the plots (commanded speeds, tuned
-gains, predicted poses, cost).  All of a controller's memory is in ``state``,
+``torques`` is ``[τ_R, τ_L]`` in N m, held over the next sample; ``info`` is
+the sample's `Diagnostics` (commanded speeds, tuned gains, predicted poses,
+cost), a typed record that the loop stacks into the run's (one (K,) array a
+figure) for the metrics and the plots.  All of a controller's memory is in ``state``,
 so a run can be repeated, saved or vectorised; the controller object itself is
 never mutated by `step`.  ``reset`` returns the state and nothing else: it reads and writes no
 file (a test of the house checks it).  What a controller needs trained before a run and kept on
@@ -25,7 +26,9 @@ names no concrete controller: the kinds are listed in `cnpc.control.registry`.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import dataclasses
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
@@ -33,6 +36,97 @@ import numpy as np
 from cnpc.geometry import mean_speeds, wrap_angle
 from cnpc.robot import accelerations
 from cnpc.trajectory import Reference
+
+
+@dataclass(frozen=True)
+class Diagnostics:
+    """What a controller says of each sample beside its torques: the figures it has, None for the rest.
+
+    A step's record holds one value a figure; a run's (`cnpc.record.Record.info`) one (K,) array a
+    figure, row k for sample k.  Every figure any controller gives has its field here, so the metrics
+    and the plots read attributes, never names.
+
+    Attributes
+    ----------
+    v_command, w_command
+        The comparator's law (5.214): the wanted ``[v_c, ω_c]`` at t_k+1, m/s and rad/s.
+    v_estimate, w_estimate
+        The speeds estimated at t_k from the poses (`speed_estimate`).
+    saturated
+        1 where a wheel's torque was clipped at max_torque, else 0.
+    cost, cost_start
+        The predictive cost (5.37) after the solve and at its warm start.
+    steps_kept
+        Optimiser steps accepted.
+    outside_envelope
+        1 where a predicted speed left the identifier's envelope.
+    predicted_wheel_peak, wheel_limit
+        The largest predicted wheel speed, and the bound w_max on it (m/s).
+    identifier_error
+        The identifier's one-step error on the newest measured sample, m.
+    tau_ref_right, tau_ref_left
+        The feedforward network's reference torques τ_ref(k), N m.
+    predicted_x, predicted_y, predicted_theta
+        The predicted pose at the horizon's end.
+    dk_x, dk_y, dk_theta
+        The inverse-dynamic methodology's gain corrections Δk; ``lyapunov`` its V (5.217).
+    solver_success, solver_iterations, solve_ms
+        The NMPC peer's solver: 1 where IPOPT converged, its iterations, the solve's wall time.
+    tuned
+        The gains a methodology tunes each sample, by name (pid's ``kp_x`` … ``kd_theta``, the
+        inverse-dynamic methodology's corrected ``k_x``, ``k_y``, ``k_theta``; Figs. 5.23, 5.24, 5.31).
+    """
+
+    v_command: Any = None
+    w_command: Any = None
+    v_estimate: Any = None
+    w_estimate: Any = None
+    saturated: Any = None
+    cost: Any = None
+    cost_start: Any = None
+    steps_kept: Any = None
+    outside_envelope: Any = None
+    predicted_wheel_peak: Any = None
+    wheel_limit: Any = None
+    identifier_error: Any = None
+    tau_ref_right: Any = None
+    tau_ref_left: Any = None
+    predicted_x: Any = None
+    predicted_y: Any = None
+    predicted_theta: Any = None
+    dk_x: Any = None
+    dk_y: Any = None
+    dk_theta: Any = None
+    lyapunov: Any = None
+    solver_success: Any = None
+    solver_iterations: Any = None
+    solve_ms: Any = None
+    tuned: Mapping[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def of(cls, figures: Mapping[str, Any], tuned: Mapping[str, Any] | None = None) -> Diagnostics:
+        """The record of ``figures`` (field name → value), each as a float array; ``tuned`` by name."""
+        return cls(
+            **{name: np.asarray(value, dtype=float) for name, value in figures.items()},
+            tuned={name: np.asarray(value, dtype=float) for name, value in (tuned or {}).items()},
+        )
+
+    def figures(self) -> dict[str, Any]:
+        """Every figure it holds by name, the tuned gains among them (a flat view, for tables and checks)."""
+        own = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "tuned"}
+        return {**{k: v for k, v in own.items() if v is not None}, **self.tuned}
+
+    @classmethod
+    def stack(cls, rows: Sequence[Diagnostics]) -> Diagnostics:
+        """One step's records, in sample order, as the run's: each figure a (K,) array."""
+        if not rows:
+            return cls()
+        first = rows[0]
+        own = [f.name for f in dataclasses.fields(cls) if f.name != "tuned" and getattr(first, f.name) is not None]
+        return cls.of(
+            {name: [getattr(r, name) for r in rows] for name in own},
+            {name: [r.tuned[name] for r in rows] for name in first.tuned},
+        )
 
 
 @runtime_checkable
@@ -45,7 +139,7 @@ class Controller(Protocol):
         """Start a run on ``reference`` from ``initial_pose``; return the controller state."""
         ...
 
-    def step(self, state: Any, pose: np.ndarray, k: int) -> tuple[Any, np.ndarray, dict[str, float]]:
+    def step(self, state: Any, pose: np.ndarray, k: int) -> tuple[Any, np.ndarray, Diagnostics]:
         """One sample: the measured pose q(k) in, torques ``[τ_R, τ_L]`` for [t_k, t_k+1) out."""
         ...
 
@@ -55,9 +149,9 @@ class Compiled(NamedTuple):
 
     A controller whose step is JAX offers it by a method ``compiled(state) -> Compiled``, called with the
     state `reset` returned; the loop then runs ``step(args, carry, pose, k) -> (carry, torques, info)``
-    inside one ``jax.lax.scan`` with the plant, and ``rows`` turns the info stacked over samples (each
-    leaf with a leading axis K) into the flat arrays that `step`'s info would have given, one (K,) array
-    a key.  ``step`` must be the same object for the same configuration (jit caches on it); ``args`` are
+    inside one ``jax.lax.scan`` with the plant (``info`` any pytree), and ``rows`` turns the info stacked
+    over samples (each leaf with a leading axis K) into the run's `Diagnostics`, the same that stacking
+    `step`'s would give.  ``step`` must be the same object for the same configuration (jit caches on it); ``args`` are
     what it reads and never changes (the numbers of its settings, the reference), ``carry`` its initial
     state: both pytrees, passed as arguments, so new values do not recompile.  ``restart(carry, pose)``,
     where given, is the pure map to the carry `reset` gives for another initial pose (the robot at rest
@@ -68,7 +162,7 @@ class Compiled(NamedTuple):
     step: Callable[..., tuple[Any, Any, Any]]
     args: Any
     carry: Any
-    rows: Callable[[Any], dict[str, np.ndarray]]
+    rows: Callable[[Any], Diagnostics]
     restart: Callable[[Any, Any], Any] | None = None
 
 

@@ -36,7 +36,7 @@ import numpy as np
 from pydantic import Field
 
 from cnpc._jax import float64, jnp
-from cnpc.control.base import Compiled, kanayama_law, robot_frame_error, speed_estimate
+from cnpc.control.base import Compiled, Diagnostics, kanayama_law, robot_frame_error, speed_estimate
 from cnpc.robot import RobotParams, inverse_dynamics
 from cnpc.settings import Settings
 from cnpc.trajectory import Reference
@@ -171,7 +171,7 @@ class KanayamaController:
         """``(k_x, k_y, k_θ)``."""
         return self.settings.kx, self.settings.ky, self.settings.ktheta
 
-    def step(self, state: KanayamaState, pose: np.ndarray, k: int) -> tuple[KanayamaState, np.ndarray, dict]:
+    def step(self, state: KanayamaState, pose: np.ndarray, k: int) -> tuple[KanayamaState, np.ndarray, Diagnostics]:
         """Torques for sample k from the measured pose q(k)."""
         pose = np.asarray(pose, dtype=float)
         speeds = (
@@ -181,8 +181,7 @@ class KanayamaController:
         )
         target, _ = self.command(state.reference, pose, k)
         tau, saturated = torque_stage(speeds, target, self.robot, self.sample_time)
-        info = {key: float(value) for key, value in _info(target, speeds, saturated).items()}
-        return KanayamaState(state.reference, pose, tau, True), tau, info
+        return KanayamaState(state.reference, pose, tau, True), tau, Diagnostics.of(_info(target, speeds, saturated))
 
     @float64
     def compiled(self, state: KanayamaState) -> Compiled:
@@ -191,7 +190,7 @@ class KanayamaController:
         ahead = np.minimum(np.arange(ref.samples) + 1, ref.samples - 1)  # `Reference.window(k, 1)[-1]`
         args = tuple(jnp.asarray(a, dtype=jnp.float64) for a in (ref.pose, ref.v[ahead], ref.w[ahead], self.gains))
         carry = (jnp.asarray(state.last_pose), jnp.asarray(state.last_torques), jnp.asarray(state.started))
-        return Compiled(step_function(self.robot, self.sample_time), args, carry, dict, restart)
+        return Compiled(step_function(self.robot, self.sample_time), args, carry, Diagnostics.of, restart)
 
 
 def restart(carry: tuple, pose: Any) -> tuple:

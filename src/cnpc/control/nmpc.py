@@ -37,7 +37,7 @@ import casadi as ca
 import numpy as np
 from pydantic import Field
 
-from cnpc.control.base import speed_estimate
+from cnpc.control.base import Diagnostics, speed_estimate
 from cnpc.robot import Disturbance, RobotParams, rk4_substep, state_derivative
 from cnpc.settings import Settings
 from cnpc.trajectory import Reference
@@ -132,7 +132,7 @@ class NmpcController:
     >>> ref = circle(samples=10)
     >>> state = ctrl.reset(ref, ref.pose[0])
     >>> state, tau, info = ctrl.step(state, ref.pose[0], 0)
-    >>> bool(np.all(np.abs(tau) <= 0.236)), info["solver_success"]
+    >>> bool(np.all(np.abs(tau) <= 0.236)), float(info.solver_success)
     (True, 1.0)
     """
 
@@ -201,7 +201,7 @@ class NmpcController:
         refs[2] -= 2.0 * np.pi * np.round((reference.pose[k, 2] - heading) / (2.0 * np.pi))
         return refs
 
-    def step(self, state: NmpcState, pose: np.ndarray, k: int) -> tuple[NmpcState, np.ndarray, dict[str, float]]:
+    def step(self, state: NmpcState, pose: np.ndarray, k: int) -> tuple[NmpcState, np.ndarray, Diagnostics]:
         """Solve the problem at sample k from the measured pose q(k); apply the first torque pair."""
         pose = np.asarray(pose, dtype=float)
         n = self.settings.horizon
@@ -230,15 +230,16 @@ class NmpcController:
         stats = self._solver.stats()
         w = np.asarray(solution["x"]).ravel()
         torques = np.clip(w[NX * (n + 1) : NX * (n + 1) + NU], -self.robot.max_torque, self.robot.max_torque)
-        info = {
+        info = Diagnostics.of({
             "solver_success": float(bool(stats.get("success", False))),
             "solver_iterations": float(stats.get("iter_count", 0)),
             "solve_ms": solve_s * 1e3,
-            "v_estimate": float(speeds[0]),
-            "w_estimate": float(speeds[1]),
-            "predicted_x_end": float(w[NX * n]),
-            "predicted_y_end": float(w[NX * n + 1]),
-        }
+            "v_estimate": speeds[0],
+            "w_estimate": speeds[1],
+            "predicted_x": w[NX * n],
+            "predicted_y": w[NX * n + 1],
+            "predicted_theta": w[NX * n + 2],
+        })  # fmt: skip
         return NmpcState(state.reference, pose, torques, True, _shifted(w, n)), torques, info
 
 
