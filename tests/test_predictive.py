@@ -358,6 +358,7 @@ def test_the_feedforward_network_is_cached_and_the_cache_is_exact(identifier, tm
     ref = scenario.reference()
     ctrl.reset(ref, scenario.initial_pose)  # unprepared: trained in memory, nothing written
     assert not (tmp_path / "feedforward").exists()
+    assert vars(ctrl) == vars(_controller(identifier, "neural", samples=14)[1])  # reset changed nothing of it
     first = ctrl.reset(ref, scenario.initial_pose)
     prepare_feedforward(ctrl, ref, tmp_path / "feedforward")  # written to the cache (the process's network)
     (entry,) = (tmp_path / "feedforward").iterdir()

@@ -409,17 +409,16 @@ class PredictiveController:
 
     @float64
     def reset(self, reference: Reference, initial_pose: np.ndarray) -> dict[str, Any]:
-        """The initial state on ``reference`` (and what the steps need); no file is read or written.
+        """The initial state on ``reference`` (and what the steps need); it reads and writes no file and
+        changes nothing of the controller.
 
         The feedforward network is the one `prepare` gave for this reference, else it is trained here
-        (`feedforward_job`; a network trained in this process for the same key is reused).
+        (`feedforward_job`; a network trained in this process for the same key is reused, `ffw.trained`).
         """
         cfg = self.config(reference)
         predictor, pparams = make_predictor(self.settings.predictor, self.identifier, self.robot, self.sample_time)
         key, train = self.feedforward_job(reference)
-        if key not in self._prepared:
-            self.prepare(key, *ffw.trained(key, train))
-        ff, self.feedforward_report = self._prepared[key]
+        ff, _ = self._prepared.get(key) or ffw.trained(key, train)
         q0 = jnp.asarray(initial_pose, dtype=jnp.float64)
         state = predictive.State(
             pparams=pparams,
