@@ -5,14 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from cnpc.control.base import Diagnostics
 from cnpc.geometry import Obstacle, box, footprint, polygon_distance, polygons_overlap, wrap_angle
 from cnpc.metrics import compute_metrics, obstacle_metrics, world_errors
-from cnpc.record import RunResult
+from cnpc.record import Record
 from cnpc.robot import RobotParams
 from cnpc.trajectory import Reference
 
 
-def make_result(errors: np.ndarray, torques: np.ndarray | None = None, obstacles=()) -> RunResult:
+def make_result(errors: np.ndarray, torques: np.ndarray | None = None, obstacles=()) -> Record:
     k = errors.shape[0]
     t = np.arange(k) * 0.5
     ref_pose = np.column_stack([t, np.zeros(k), np.zeros(k)])
@@ -21,7 +22,7 @@ def make_result(errors: np.ndarray, torques: np.ndarray | None = None, obstacles
     if torques is None:
         torques = np.zeros((k, 2))
     speeds = np.column_stack([np.linspace(0, 1, k), np.linspace(0, -2, k)])
-    return RunResult(ref, pose, speeds, torques, np.full(k, 1e-4), {}, RobotParams(), "test", tuple(obstacles))
+    return Record(ref, pose, speeds, torques, np.full(k, 1e-4), Diagnostics(), RobotParams(), "test", tuple(obstacles))
 
 
 def test_mse_leaves_out_the_initial_offset():
