@@ -161,12 +161,28 @@ def test_a_run_folder_with_its_export_is_still_cnpcs(tmp_path):
     assert (out / "boebot.csv").read_text() == "edited\n"
 
 
+def test_a_replanned_run_exports(tmp_path):
+    """Found by the fuzzing at 400 examples: a detour round an obstacle lengthened the reference (28 samples to
+    29), and `cnpc export` refused the run's own folder, counting rows against the scenario's samples."""
+    data = {
+        "robot": {"limit_wheel_speed": True}, "simulation": {"samples": 28, "seed": 28},
+        "trajectory": {"kind": "waypoints", "speed": 0.1301, "points": [[-1.8034, 1.5291], [-1.7490, -1.2723], [0, 0]]},
+        "controller": {"kind": "kanayama"},
+        "obstacles": [{"center": [0.0, 0.0], "size": [0.05, 0.3956]},
+                      {"center": [-1.5534, 0.3752], "size": [0.1486, 0.3703]}],
+    }  # fmt: skip
+    result = cnpc.run(data)
+    assert result.plan is not None and result.reference.samples > cnpc.load_scenario(data).reference().samples
+    done = cnpc.export_boebot(result.save(tmp_path / "run"))
+    assert done.table.samples == result.reference.samples
+
+
 def test_export_reproducers(tmp_path):
     run = tmp_path / "run"
     assert cnpc_cli("run", "--set", "robot.limit_wheel_speed=true", "--out", "run", cwd=tmp_path).returncode == 0
     lines = (run / "trajectory.csv").read_text().splitlines()
     (run / "trajectory.csv").write_text("\n".join(lines[:34]) + "\n")
-    refused(cnpc_cli("export", "boebot", "run", cwd=tmp_path), "has 33 rows but its scenario has 100 samples")
+    refused(cnpc_cli("export", "boebot", "run", cwd=tmp_path), "has 33 rows but the run has 100 samples")
     assert not list(run.glob("boebot*"))
     (run / "trajectory.csv").write_text("\n".join(lines) + "\n")
     refused(cnpc_cli("export", "boebot", "run", "--out", "/proc/x.bs2", cwd=tmp_path), "/proc/x.bs2")

@@ -154,14 +154,17 @@ def _run_to_folder(scenario: cnpc.Scenario, where: Path) -> str:
     except CnpcError as exc:  # a run that cannot be written (non-finite results) is refused too
         _assert_refusal(exc)
         return "refused after the run"
-    _assert_whole_folder(out, scenario)
+    _assert_whole_folder(out, scenario, result)
     return "ran"
 
 
-def _assert_whole_folder(out: Path, scenario: cnpc.Scenario) -> None:
-    """A saved run's folder: strict JSON metrics, the whole trajectory, a scenario.toml that loads back the same."""
+def _assert_whole_folder(out: Path, scenario: cnpc.Scenario, result: cnpc.RunResult) -> None:
+    """A saved run's folder: strict JSON metrics, the whole trajectory, a scenario.toml that loads back the same.
+
+    The run's samples are its reference's: a re-planned one (a detour) may be longer than the scenario's.
+    """
     metrics = json.loads((out / "metrics.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in JSON"))
-    assert metrics["samples"] == scenario.reference().samples
+    assert metrics["samples"] == result.reference.samples >= scenario.reference().samples
     assert read_trajectory(out).shape == (metrics["samples"], 15)
     assert cnpc.load_scenario(out / "scenario.toml").resolved() == scenario.resolved()
 
@@ -309,7 +312,7 @@ def test_scenarios_inside_the_bounds_run_to_a_complete_folder(data):
     assert np.abs(torques).max() <= scenario.robot.max_torque * (1 + 1e-12)
     with tempfile.TemporaryDirectory() as tmp:
         out = result.save(Path(tmp) / "out")
-        _assert_whole_folder(out, scenario)
+        _assert_whole_folder(out, scenario, result)
         assert sorted(p.name for p in (out / "plots").iterdir()), "no plots"
     _tally("runnable", "ran")
 

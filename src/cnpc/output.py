@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import tomli_w
-from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from cnpc.errors import OutputError
 from cnpc.folders import MAX_READ_BYTES, identity, write_atomically
@@ -206,7 +206,7 @@ class _Corner(_Lenient):
 
 
 class _MetricsFile(_Lenient):
-    """The parts of ``metrics.json`` that `cnpc show` reads."""
+    """The parts of ``metrics.json`` that `cnpc show` and `cnpc export` read."""
 
     mse: _Row
     mse_all: _Row
@@ -218,6 +218,7 @@ class _MetricsFile(_Lenient):
     torque_smoothness: float
     saturated_fraction: float
     obstacles: _Obstacles
+    samples: int = Field(ge=1)  # `cnpc export` counts trajectory.csv's rows against it
     compute: _Compute
     corners: list[_Corner] = []
 

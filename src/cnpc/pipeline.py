@@ -29,7 +29,7 @@ from cnpc.hardware.boebot import Export, ExportError, ServoTable, write_export
 from cnpc.hardware.servo import ServoCurve
 from cnpc.identify import Identifier, Patterns, TrainingReport, cache_path, load_or_train, train
 from cnpc.metrics import compute_metrics
-from cnpc.output import SCENARIO, read_trajectory, save_run, trajectory_csv, wheel_speed_columns
+from cnpc.output import SCENARIO, load_metrics, read_trajectory, save_run, trajectory_csv, wheel_speed_columns
 from cnpc.record import Record
 from cnpc.robot import Plant
 from cnpc.scenario import Scenario, load_scenario
@@ -266,14 +266,15 @@ def export_boebot(
         if scenario is None:
             raise ExportError(f"{run}: not a cnpc results folder (no {SCENARIO})")
         table = read_trajectory(run)
+        # The run's own count: a re-planned reference (a detour) may be longer than the scenario's.
+        samples = int(load_metrics(run)["samples"])
     except ExportError:
         raise
     except CnpcError as exc:
         raise ExportError(str(exc)) from None
-    samples = scenario.reference().samples
     if table.shape[0] != samples:
         raise ExportError(
-            f"{run}: trajectory.csv has {table.shape[0]} rows but its scenario has {samples} samples "
+            f"{run}: trajectory.csv has {table.shape[0]} rows but the run has {samples} samples (metrics.json) "
             "(a damaged or edited folder: run the scenario again)"
         )
     speeds = wheel_speed_columns(table)
