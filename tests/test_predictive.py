@@ -308,7 +308,7 @@ def test_inverse_dynamics_logs_5_217_of_the_recorded_error(identifier):
     d = ref.pose[: e.shape[0]] - e
     c, s_ = np.cos(e[:, 2]), np.sin(e[:, 2])
     ex, ey, et = c * d[:, 0] + s_ * d[:, 1], -s_ * d[:, 0] + c * d[:, 1], d[:, 2]
-    v = 0.5 * (ex**2 + ey**2) + (1 - np.cos(et)) / result.info["k_y"][: e.shape[0]]  # (5.217) by hand
+    v = 0.5 * (ex**2 + ey**2) + (1 - np.cos(et)) / result.info.tuned["k_y"][: e.shape[0]]  # (5.217) by hand
     np.testing.assert_allclose(result.info.lyapunov[: e.shape[0]], v, rtol=1e-9, atol=1e-15)
 
 
