@@ -28,8 +28,8 @@ def wrap_angle(angle: Any, xp: Any = np) -> Any:
 
     Examples
     --------
-    >>> float(wrap_angle(np.pi)), float(wrap_angle(-np.pi)), float(wrap_angle(3 * np.pi / 2))
-    (3.141592653589793, 3.141592653589793, -1.5707963267948966)
+    >>> float(wrap_angle(np.pi)), float(wrap_angle(-np.pi)), round(float(wrap_angle(3 * np.pi / 2)), 12)
+    (3.141592653589793, 3.141592653589793, -1.570796326795)
     """
     a = xp.asarray(angle, dtype=float)
     wrapped = xp.arctan2(xp.sin(a), xp.cos(a))

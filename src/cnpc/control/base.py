@@ -209,6 +209,7 @@ def speed_estimate(q_prev: Any, q: Any, tau_prev: Any, robot: Any, sample_time: 
 
     Examples
     --------
+    >>> from cnpc.robot import RobotParams
     >>> speed_estimate(np.zeros(3), np.array([0.05, 0.0, 0.0]), np.zeros(2), RobotParams(), 0.5).tolist()
     [0.1, 0.0]
     """
