@@ -23,8 +23,12 @@ MAX_VERTICES = 64
 def wrap_angle(angle: Any, xp: Any = np) -> Any:
     """Wrap angles to (−π, π], NumPy or ``xp`` arrays (differentiable: the derivative is 1).
 
-    ``atan2(sin a, cos a)``, with −π, where atan2 gives it, taken to π: the one
-    statement of the wrap, for the robot-frame error of every controller and the metrics.
+    The one statement of the wrap, for the robot-frame error of every controller, the metrics and
+    the excitation; −π, wherever it comes out, is taken to π, so NumPy and JAX agree at the boundary
+    (they gave ±π before).  NumPy arrays take ``mod(a + π, 2π) − π``; JAX's traced arrays take
+    ``atan2(sin a, cos a)``, smooth everywhere for autodiff.  The two agree to an ulp; each keeps the
+    arithmetic its callers had, bit for bit (a change of an ulp in the excitation's bearing
+    re-trains every identifier slightly differently, and moved the neural N = 1 square off its path).
 
     Examples
     --------
@@ -32,7 +36,10 @@ def wrap_angle(angle: Any, xp: Any = np) -> Any:
     (3.141592653589793, 3.141592653589793, -1.570796326795)
     """
     a = xp.asarray(angle, dtype=float)
-    wrapped = xp.arctan2(xp.sin(a), xp.cos(a))
+    if xp is np:
+        wrapped = np.mod(a + np.pi, 2.0 * np.pi) - np.pi
+    else:
+        wrapped = xp.arctan2(xp.sin(a), xp.cos(a))
     return xp.where(wrapped == -np.pi, np.pi, wrapped)
 
 
