@@ -121,6 +121,51 @@ def test_levenberg_marquardt_is_monotone_and_projected():
     np.testing.assert_allclose(step.p, expected)
 
 
+def _lm_written_out(residual, p, lower, upper, iterations, lam=1e-2):
+    """The LM of `optimiser.levenberg_marquardt` with the Jacobian computed every step, in a Python loop."""
+    p = np.clip(np.asarray(p), lower, upper)
+    cost, kept = 0.5 * float(residual(p) @ residual(p)), 0
+    for _ in range(iterations):
+        J, r = np.asarray(jax.jacfwd(residual)(p)), np.asarray(residual(p))
+        H = J.T @ J
+        delta = np.linalg.solve(H + lam * (np.diag(np.diag(H)) + 1e-9 * np.eye(p.size)), -J.T @ r)
+        trial = np.clip(p + delta, lower, upper)
+        ct = 0.5 * float(residual(trial) @ residual(trial))
+        if ct < cost:
+            p, cost, lam, kept = trial, ct, lam / 3.0, kept + 1
+        else:
+            lam *= 10.0
+    return p, cost, kept
+
+
+def test_levenberg_marquardt_reusing_the_jacobian_after_a_rejected_step_takes_the_same_steps():
+    def residual(p):
+        return jnp.array([10 * (p[1] - p[0] ** 2), 1 - p[0], 0.3 * jnp.sin(3 * p[0] * p[1])])
+
+    lower, upper = np.array([-2.0, -2.0]), np.array([0.8, 2.0])
+    for start in ([-1.2, 1.0], [1.5, -1.0], [0.3, 1.9]):
+        sol = levenberg_marquardt(residual, jnp.array(start), jnp.array(lower), jnp.array(upper), 12)
+        p, cost, kept = _lm_written_out(residual, start, lower, upper, 12)
+        assert 0 < int(sol.accepted) < 12  # some steps are rejected, so the reuse is exercised
+        assert int(sol.accepted) == kept
+        np.testing.assert_allclose(sol.p, p, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(float(sol.cost), cost, rtol=1e-12)
+
+
+def test_clip_has_jax_values_and_derivatives_at_every_tie():
+    from cnpc._jax import clip, maximum, minimum
+
+    x = jnp.array([-1.0, 0.0, 0.5, 1.0, 2.0])
+    for ours, theirs in (
+        (lambda x: clip(x, 0.0, 1.0), lambda x: jnp.clip(x, 0.0, 1.0)),
+        (lambda x: clip(0.5, x, x + 0.5), lambda x: jnp.clip(0.5, x, x + 0.5)),  # ties in the bounds
+        (lambda x: maximum(x, x[::-1]) + minimum(x, 0.5), lambda x: jnp.maximum(x, x[::-1]) + jnp.minimum(x, 0.5)),
+    ):
+        np.testing.assert_array_equal(ours(x), theirs(x))
+        np.testing.assert_array_equal(jax.jacfwd(ours)(x), jax.jacfwd(theirs)(x))
+        np.testing.assert_array_equal(jax.jacrev(ours)(x), jax.jacrev(theirs)(x))
+
+
 def test_neural_bounds_are_the_torque_limit_and_the_solver_reaches_them():
     method = methods.Neural(3, ROBOT.max_torque)
     tau_ff = jnp.array([[0.2, -0.1], [0.0, 0.3], [-0.236, 0.1], [0.5, 0.5]])

@@ -18,6 +18,13 @@ the ``cnpc`` command (`use_compilation_cache`, and in its pool and Ray
 workers), or by an API user calling ``cnpc.use_compilation_cache()``.
 
 Modules import ``jax`` and ``jnp`` from here instead of from JAX directly.
+
+`maximum`, `minimum` and `clip` are JAX's, differentiated by JAX's own rule
+written with selects: XLA's CPU backend does not fuse the division of JAX's
+rule into more than one consumer, so inside the predictive step's
+forward-mode Jacobian each such division was a kernel of its own
+(docs/architecture.md, *Kernels, not flops*).  Values and derivatives are
+JAX's own, bit for bit.
 """
 
 from __future__ import annotations
@@ -60,6 +67,44 @@ def use_float64() -> None:
     jax.config.update("jax_enable_x64", True)
 
 
+def _weight(x: Any, ans: Any, y: Any) -> Any:
+    """The share of x's tangent in ``ans = max(x, y)`` or ``min(x, y)``: 1 where x alone is ``ans``, ½ where
+    both are, 0 where y alone is: ``lax._balanced_eq``'s values (1/1, 1/2, 0), without its division."""
+    return jnp.where(x == ans, jnp.where(y == ans, 0.5, 1.0), 0.0)
+
+
+def _extremum(op: Callable[[Any, Any], Any]) -> Any:
+    @jax.custom_jvp
+    def extremum(x: Any, y: Any) -> Any:
+        return op(x, y)
+
+    @extremum.defjvp
+    def _(primals: tuple, tangents: tuple) -> tuple:
+        (x, y), (tx, ty) = primals, tangents
+        ans = op(x, y)
+        return ans, tx * _weight(x, ans, y) + ty * _weight(y, ans, x)
+
+    return extremum
+
+
+maximum = _extremum(jnp.maximum)
+maximum.__doc__ = "``jnp.maximum``, its derivative JAX's (½ each at a tie), written with selects (see the module)."
+minimum = _extremum(jnp.minimum)
+minimum.__doc__ = "``jnp.minimum``, its derivative JAX's (½ each at a tie), written with selects (see the module)."
+
+
+def clip(x: Any, lower: Any, upper: Any) -> Any:
+    """``jnp.clip(x, lower, upper)`` by `maximum` and `minimum`: the same values, and the same derivative.
+
+    Examples
+    --------
+    >>> use_float64()
+    >>> [float(v) for v in jax.grad(lambda x: clip(x, 0.0, 1.0).sum())(jnp.array([-1.0, 0.0, 0.5, 1.0, 2.0]))]
+    [0.0, 0.5, 1.0, 0.5, 0.0]
+    """
+    return minimum(upper, maximum(lower, x))
+
+
 _COMPILATION_CACHE = "CNPC_COMPILATION_CACHE"
 
 
@@ -92,5 +137,5 @@ def inherit_compilation_cache() -> None:
         use_compilation_cache()
 
 
-__all__ = ["default_cache_dir", "float64", "inherit_compilation_cache", "jax", "jnp", "use_compilation_cache",
-           "use_float64"]  # fmt: skip
+__all__ = ["clip", "default_cache_dir", "float64", "inherit_compilation_cache", "jax", "jnp", "maximum", "minimum",
+           "use_compilation_cache", "use_float64"]  # fmt: skip

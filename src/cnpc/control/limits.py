@@ -46,7 +46,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from cnpc._jax import jnp
+from cnpc._jax import clip, jnp, maximum
 from cnpc.robot import RobotParams, accelerations, inverse_dynamics
 
 
@@ -78,28 +78,28 @@ class SpeedLimits:
         reach = self.ts * r.wheel_base * (r.max_torque - self._reserve) / (r.wheel_radius * r.inertia)
         cap = 2.0 * self.max_wheel / r.wheel_base
         lo, hi = w_hat - reach, w_hat + reach
-        return jnp.clip(-cap, lo, hi), jnp.clip(cap, lo, hi)
+        return clip(-cap, lo, hi), clip(cap, lo, hi)
 
     def room(self, w_end: Any) -> Any:
         """The largest |v'| that leaves both wheels within w_max while turning at ω' (step 2)."""
-        return jnp.maximum(self.max_wheel - 0.5 * self.robot.wheel_base * jnp.abs(w_end), 0.0)
+        return maximum(self.max_wheel - 0.5 * self.robot.wheel_base * jnp.abs(w_end), 0.0)
 
     def torques(self, s_hat: Any, s_end: Any) -> jnp.ndarray:
         """The held torques ``[τ_R, τ_L]`` that take ŝ to ``s_end`` in one sample (step 3)."""
         r = self.robot
-        return jnp.clip(inverse_dynamics(s_end - s_hat, r, self.ts, jnp), -r.max_torque, r.max_torque)
+        return clip(inverse_dynamics(s_end - s_hat, r, self.ts, jnp), -r.max_torque, r.max_torque)
 
     def _speed(self, s_hat: Any, v_t: Any, w_end: Any) -> Any:
         r = self.robot
         room = self.room(w_end)
         tau_d = r.wheel_radius * r.inertia * jnp.abs(w_end - s_hat[1]) / (self.ts * r.wheel_base)
-        reach = 2.0 * self.ts * jnp.maximum(r.max_torque - tau_d, 0.0) / (r.wheel_radius * r.mass)
-        return jnp.clip(jnp.clip(v_t, -room, room), s_hat[0] - reach, s_hat[0] + reach)
+        reach = 2.0 * self.ts * maximum(r.max_torque - tau_d, 0.0) / (r.wheel_radius * r.mass)
+        return clip(clip(v_t, -room, room), s_hat[0] - reach, s_hat[0] + reach)
 
     def reachable(self, s_hat: Any, s_t: Any) -> jnp.ndarray:
         """The feasible end speeds ``[v', ω']`` nearest ``s_t`` in the governor's order (steps 1–2)."""
         lo, hi = self.turn_range(s_hat[1])
-        w_end = jnp.clip(s_t[1], lo, hi)
+        w_end = clip(s_t[1], lo, hi)
         return jnp.stack([self._speed(s_hat, s_t[0], w_end), w_end])
 
     def end_speeds(self, s_hat: Any, tau: Any) -> jnp.ndarray:
@@ -129,9 +129,9 @@ class SpeedLimits:
         for tau in taus:
             s_end = self.end_speeds(s_hat, tau)
             lo, hi = self.turn_range(s_hat[1])
-            f_w = jnp.where(hi > lo, 2.0 * (s_end[1] - lo) / jnp.maximum(hi - lo, 1e-12) - 1.0, 0.0)
+            f_w = jnp.where(hi > lo, 2.0 * (s_end[1] - lo) / maximum(hi - lo, 1e-12) - 1.0, 0.0)
             room = self.room(s_end[1])
-            f_v = jnp.where(room > 0, s_end[0] / jnp.maximum(room, 1e-12), 0.0)
-            out.append(jnp.clip(jnp.stack([f_v, f_w]), -1.0, 1.0))
+            f_v = jnp.where(room > 0, s_end[0] / maximum(room, 1e-12), 0.0)
+            out.append(clip(jnp.stack([f_v, f_w]), -1.0, 1.0))
             s_hat = s_end
         return jnp.stack(out)

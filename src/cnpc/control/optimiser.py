@@ -82,12 +82,14 @@ def levenberg_marquardt(
     """
     jac = _with_jacobian(residual)
     p0 = jnp.clip(p0, lower, upper)
-    r0 = residual(p0)
+    J0, r0 = jac(p0)
     c0 = 0.5 * r0 @ r0
 
     def body(_, carry):
-        p, cost, lam, accepted = carry
-        J, r = jac(p)
+        p, J, r, stale, cost, lam, accepted = carry
+        # A rejected step leaves p where it was, and ∂r/∂p with it: the Jacobian is computed again only
+        # after a step was kept (a conditional runs one branch; under vmap both, as before).
+        J, r = jax.lax.cond(stale, jac, lambda _: (J, r), p)
         g, H = J.T @ r, J.T @ J
         delta = jnp.linalg.solve(H + lam * (jnp.diag(jnp.diag(H)) + EPSILON * jnp.eye(p.shape[0])), -g)
         trial = jnp.clip(p + delta, lower, upper)
@@ -96,12 +98,16 @@ def levenberg_marquardt(
         ok = ct < cost
         return (
             jnp.where(ok, trial, p),
+            J,
+            r,
+            ok,
             jnp.where(ok, ct, cost),
             jnp.where(ok, lam / 3.0, lam * 10.0),
             accepted + ok.astype(jnp.int32),
         )
 
-    p, cost, lam, accepted = jax.lax.fori_loop(0, iterations, body, (p0, c0, jnp.asarray(damping), jnp.asarray(0)))
+    start = (p0, J0, r0, jnp.asarray(False), c0, jnp.asarray(damping), jnp.asarray(0))
+    p, _, _, _, cost, lam, accepted = jax.lax.fori_loop(0, iterations, body, start)
     return Solution(p, cost, c0, accepted, lam)
 
 

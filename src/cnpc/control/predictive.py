@@ -84,7 +84,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from cnpc._jax import jax, jnp
+from cnpc._jax import clip, jax, jnp, maximum
 from cnpc.control import feedforward as ffw
 from cnpc.control.base import robot_frame_error, speed_estimate
 from cnpc.control.limits import SpeedLimits
@@ -238,7 +238,7 @@ def rollout(
             u, carry = method.feedback(p, i, ctx, seen[4])
         else:
             u = jnp.zeros(2)
-        tau = jnp.clip(tau_ff[i] + u, -cfg.max_torque, cfg.max_torque)
+        tau = clip(tau_ff[i] + u, -cfg.max_torque, cfg.max_torque)
         if cfg.limits is not None:  # every predicted sample ends within the wheel-speed limit
             tau = cfg.limits.govern(seen[3], tau)
             u = tau - tau_ff[i]  # the feedback the governed torques amount to
@@ -256,7 +256,7 @@ def rollout(
             speed_res.append(dv / jnp.asarray(num.speed_scale))
         # Predictions beyond the data are not to be relied on (docs/thesis.md, *Envelope penalty*).
         if cfg.envelope_weight > 0 and np.isfinite(cfg.envelope[0]):
-            beyond = jnp.maximum(jnp.abs(mean) - jnp.asarray(num.envelope), 0.0)
+            beyond = maximum(jnp.abs(mean) - jnp.asarray(num.envelope), 0.0)
             envelope_res.append(beyond / jnp.asarray(num.speed_scale))
         poses.append(q_next)
         taus.append(tau)
