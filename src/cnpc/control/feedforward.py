@@ -45,7 +45,7 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 from pydantic import Field
 
-from cnpc._jax import jax, jnp
+from cnpc._jax import clip, jax, jnp
 from cnpc.control.base import robot_frame_error, speed_estimate
 from cnpc.control.optimiser import levenberg_marquardt
 from cnpc.identify.model import save_npz
@@ -117,7 +117,7 @@ def inputs(ff: Feedforward, q_next: Any, q: Any, tau_prev: Any) -> jnp.ndarray:
 def torques(ff: Feedforward, q_next: Any, q: Any, tau_prev: Any) -> jnp.ndarray:
     """τ_ref(k) ``(2,)``, N m, saturated at max_torque (so the fed-back recursion stays bounded)."""
     tmax = ff.in_std[-1]
-    return jnp.clip(mlp(ff.params, inputs(ff, q_next, q, tau_prev)), -tmax, tmax)
+    return clip(mlp(ff.params, inputs(ff, q_next, q, tau_prev)), -tmax, tmax)
 
 
 def sequence(ff: Feedforward, poses: jnp.ndarray, tau_prev: jnp.ndarray) -> jnp.ndarray:
