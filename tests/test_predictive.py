@@ -152,6 +152,29 @@ def test_levenberg_marquardt_reusing_the_jacobian_after_a_rejected_step_takes_th
         np.testing.assert_allclose(float(sol.cost), cost, rtol=1e-12)
 
 
+def test_the_solution_carries_what_the_residual_returned_beside_r_there():
+    """``has_aux``: the same steps as without it, and the aux at the solution (the step's predicted poses
+    and torques come back so, not from another rollout)."""
+
+    def residual(p):
+        return jnp.array([10 * (p[1] - p[0] ** 2), 1 - p[0], 0.3 * jnp.sin(3 * p[0] * p[1])])
+
+    def with_aux(p):
+        return residual(p), {"square": p**2, "sum": jnp.sum(p)}
+
+    bounds = (jnp.array([-2.0, -2.0]), jnp.array([0.8, 2.0]))
+    for start in ([-1.2, 1.0], [1.5, -1.0], [0.3, 1.9]):
+        plain = levenberg_marquardt(residual, jnp.array(start), *bounds, 12)
+        sol = levenberg_marquardt(with_aux, jnp.array(start), *bounds, 12, has_aux=True)
+        assert 0 < int(sol.accepted) < 12  # the aux of a rejected trial must not be kept
+        np.testing.assert_array_equal(sol.p, plain.p)
+        np.testing.assert_array_equal(sol.aux["square"], sol.p**2)
+        np.testing.assert_array_equal(sol.aux["sum"], jnp.sum(sol.p))
+        thesis = gradient_steps(with_aux, jnp.array(start), *bounds, 3, 1e-3, has_aux=True)
+        np.testing.assert_array_equal(thesis.p, gradient_steps(residual, jnp.array(start), *bounds, 3, 1e-3).p)
+        np.testing.assert_array_equal(thesis.aux["square"], thesis.p**2)
+
+
 def test_clip_has_jax_values_and_derivatives_at_every_tie():
     from cnpc._jax import clip, maximum, minimum
 

@@ -26,7 +26,7 @@ one-step blocks (`cnpc.control.predictive` builds the residual so).
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from cnpc._jax import jax, jnp
 
@@ -41,38 +41,49 @@ class Solution(NamedTuple):
     initial_cost: jnp.ndarray  # J at the warm start
     accepted: jnp.ndarray  # steps kept (LM) or taken (thesis rule)
     damping: jnp.ndarray  # λ after the last step (LM; a later call can go on from it)
+    aux: Any = None  # with ``has_aux``, what the residual function returned beside r, at p
 
 
 def _with_jacobian(residual: Callable) -> Callable:
-    """``p ↦ (∂r/∂p, r)`` in one forward-mode pass."""
+    """``p ↦ (∂r/∂p, (r, aux))`` in one forward-mode pass, for ``residual: p ↦ (r, aux)``."""
 
-    def both(p: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
-        r = residual(p)
-        return r, r
+    def both(p: jnp.ndarray) -> tuple[jnp.ndarray, tuple]:
+        r, aux = residual(p)
+        return r, (r, aux)
 
     return jax.jacfwd(both, has_aux=True)
 
 
+def _with_aux(residual: Callable, has_aux: bool) -> Callable:
+    """``residual`` as ``p ↦ (r, aux)`` (aux None when it returns r alone)."""
+    return residual if has_aux else lambda p: (residual(p), None)
+
+
 def levenberg_marquardt(
-    residual: Callable[[jnp.ndarray], jnp.ndarray],
+    residual: Callable[[jnp.ndarray], Any],
     p0: jnp.ndarray,
     lower: jnp.ndarray,
     upper: jnp.ndarray,
     iterations: int,
     damping: float | jnp.ndarray = 1e-2,
+    *,
+    has_aux: bool = False,
 ) -> Solution:
     """Projected, monotone Levenberg–Marquardt on ``½‖residual(p)‖²`` from ``p0``.
 
     Parameters
     ----------
     residual : callable
-        ``p (n,) -> r (m,)``, pure and differentiable.
+        ``p (n,) -> r (m,)``, pure and differentiable; with ``has_aux``, ``p -> (r, aux)``.
     p0, lower, upper : array, shape (n,)
         Warm start and box (``p0`` is projected first).
     iterations : int
-        Steps tried (each costs one Jacobian and one trial residual).
+        Steps tried (each costs one trial residual, and one Jacobian after a kept step).
     damping : float
         The initial λ.
+    has_aux : bool
+        ``residual`` returns ``(r, aux)``; ``Solution.aux`` is the aux at the solution, so the caller
+        need not evaluate the residual there again.
 
     Examples
     --------
@@ -80,46 +91,56 @@ def levenberg_marquardt(
     >>> [round(float(v), 6) for v in sol.p]
     [2.0, 2.0]
     """
-    jac = _with_jacobian(residual)
+    fun = _with_aux(residual, has_aux)
+    jac = _with_jacobian(fun)
     p0 = jnp.clip(p0, lower, upper)
-    J0, r0 = jac(p0)
+    J0, (r0, aux0) = jac(p0)
     c0 = 0.5 * r0 @ r0
 
+    def jac_r(q):
+        J, (r, _) = jac(q)
+        return J, r
+
     def body(_, carry):
-        p, J, r, stale, cost, lam, accepted = carry
+        p, J, r, aux, stale, cost, lam, accepted = carry
         # A rejected step leaves p where it was, and ∂r/∂p with it: the Jacobian is computed again only
         # after a step was kept (a conditional runs one branch; under vmap both, as before).
-        J, r = jax.lax.cond(stale, jac, lambda _: (J, r), p)
+        J, r = jax.lax.cond(stale, jac_r, lambda _: (J, r), p)
         g, H = J.T @ r, J.T @ J
         delta = jnp.linalg.solve(H + lam * (jnp.diag(jnp.diag(H)) + EPSILON * jnp.eye(p.shape[0])), -g)
         trial = jnp.clip(p + delta, lower, upper)
-        rt = residual(trial)
+        rt, aux_t = fun(trial)
         ct = 0.5 * rt @ rt
         ok = ct < cost
         return (
             jnp.where(ok, trial, p),
             J,
             r,
+            jax.tree.map(lambda a, b: jnp.where(ok, a, b), aux_t, aux),
             ok,
             jnp.where(ok, ct, cost),
             jnp.where(ok, lam / 3.0, lam * 10.0),
             accepted + ok.astype(jnp.int32),
         )
 
-    start = (p0, J0, r0, jnp.asarray(False), c0, jnp.asarray(damping), jnp.asarray(0))
-    p, _, _, _, cost, lam, accepted = jax.lax.fori_loop(0, iterations, body, start)
-    return Solution(p, cost, c0, accepted, lam)
+    start = (p0, J0, r0, aux0, jnp.asarray(False), c0, jnp.asarray(damping), jnp.asarray(0))
+    p, _, _, aux, _, cost, lam, accepted = jax.lax.fori_loop(0, iterations, body, start)
+    return Solution(p, cost, c0, accepted, lam, aux)
 
 
 def gradient_steps(
-    residual: Callable[[jnp.ndarray], jnp.ndarray],
+    residual: Callable[[jnp.ndarray], Any],
     p0: jnp.ndarray,
     lower: jnp.ndarray,
     upper: jnp.ndarray,
     iterations: int,
     rate: float,
+    *,
+    has_aux: bool = False,
 ) -> Solution:
     """The thesis's fixed-step gradient rule ``p ← clip(p − η Jᵀ r)``, ``iterations`` times.
+
+    ``has_aux`` as in `levenberg_marquardt`.
 
     Examples
     --------
@@ -127,14 +148,15 @@ def gradient_steps(
     >>> round(float(sol.p[0]), 6)
     2.0
     """
-    jac = _with_jacobian(residual)
+    fun = _with_aux(residual, has_aux)
+    jac = _with_jacobian(fun)
     p0 = jnp.clip(p0, lower, upper)
-    r0 = residual(p0)
+    r0, _ = fun(p0)
 
     def body(_, p):
-        J, r = jac(p)
+        J, (r, _) = jac(p)
         return jnp.clip(p - rate * (J.T @ r), lower, upper)
 
     p = jax.lax.fori_loop(0, iterations, body, p0)
-    r = residual(p)
-    return Solution(p, 0.5 * r @ r, 0.5 * r0 @ r0, jnp.asarray(iterations), jnp.asarray(0.0))
+    r, aux = fun(p)
+    return Solution(p, 0.5 * r @ r, 0.5 * r0 @ r0, jnp.asarray(iterations), jnp.asarray(0.0), aux)

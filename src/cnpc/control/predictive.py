@@ -371,15 +371,20 @@ def step(
     """
     num = cfg.values() if values is None else values
     prob = problem(cfg, state, pose, k, track, num)
+
+    def residual(p):  # the predicted poses and torques come back with the solution: no rollout after it
+        r, poses, taus = prob.rollout(p)
+        return r, (poses, taus)
+
     p0 = state.p
     if prob.fallback is not None:  # start from whichever warm start predicts the lower cost
         r_warm, r_law = prob.residual(jnp.clip(p0, prob.lower, prob.upper)), prob.residual(prob.fallback)
         p0 = jnp.where(r_law @ r_law < r_warm @ r_warm, prob.fallback, p0)
     if cfg.optimiser == "lm":
-        sol = levenberg_marquardt(prob.residual, p0, prob.lower, prob.upper, cfg.iterations)
+        sol = levenberg_marquardt(residual, p0, prob.lower, prob.upper, cfg.iterations, has_aux=True)
     else:
-        sol = gradient_steps(prob.residual, p0, prob.lower, prob.upper, cfg.iterations, num.rate)
-    _, poses, taus = prob.rollout(sol.p)
+        sol = gradient_steps(residual, p0, prob.lower, prob.upper, cfg.iterations, num.rate, has_aux=True)
+    poses, taus = sol.aux
     tau = taus[0]
     ref, tau_ff = prob.ref, prob.tau_ff
     ff = state.ff
