@@ -232,11 +232,11 @@ def _chunk(side_data: dict[str, Any], members: list[dict[str, Any]]) -> list[Res
     sim, reference = side.simulation, planned.reference
     plants = [_plant(side, m) for m in members]
     poses = jnp.asarray([m["pose"] for m in members], dtype=jnp.float64)
-    pure = controller.compiled(controller.reset(reference, np.asarray(members[0]["pose"])))
+    pure = controller.compiled(controller.reset(reference, np.asarray(members[0]["pose"])), vectorised=True)
     if pure.restart is not None:  # every run's carry from the first's, in one call
         carry = _restarts(pure.restart)(pure.carry, poses)
     else:
-        starts = [controller.compiled(controller.reset(reference, np.asarray(m["pose"]))).carry for m in members]
+        starts = [controller.compiled(controller.reset(reference, np.asarray(m["pose"])), True).carry for m in members]
         carry = jax.tree.map(lambda *leaves: jnp.stack([jnp.asarray(a) for a in leaves]), *starts)
     params = PlantParams(*(jnp.asarray(column) for column in zip(*(PlantParams.of(*p) for p in plants), strict=True)))
     state = jnp.concatenate([poses, jnp.zeros((len(members), 2))], axis=1)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import replace
 from functools import partial
 from typing import Any, Literal
 
@@ -445,9 +446,10 @@ class PredictiveController:
         return {**state, "state": new}, np.asarray(tau), self.flatten(state["cfg"], raw)
 
     @float64
-    def compiled(self, state: dict[str, Any]) -> Compiled:
-        """The step as a pure function of ``((values, track), state, pose, k)``, for the compiled loop."""
-        cfg = state["cfg"]
+    def compiled(self, state: dict[str, Any], vectorised: bool = False) -> Compiled:
+        """The step as a pure function of ``((values, track), state, pose, k)``, for the compiled loop
+        (``vectorised``: under vmap, `predictive.Config.vectorised`)."""
+        cfg = replace(state["cfg"], vectorised=vectorised)
         return Compiled(
             predictive.step_function(cfg.shape()), (cfg.values(), state["track"]), state["state"],
             partial(self.flatten, cfg), restart,

@@ -147,10 +147,12 @@ class Controller(Protocol):
 class Compiled(NamedTuple):
     """A controller's step as a pure JAX function, for the compiled loop (`cnpc.simulate`).
 
-    A controller whose step is JAX offers it by a method ``compiled(state) -> Compiled``, called with the
-    state `reset` returned; the loop then runs ``step(args, carry, pose, k) -> (carry, torques, info)``
-    inside one ``jax.lax.scan`` with the plant (``info`` any pytree), and ``rows`` turns the info stacked
-    over samples (each leaf with a leading axis K) into the run's `Diagnostics`, the same that stacking
+    A controller whose step is JAX offers it by a method ``compiled(state, vectorised=False) -> Compiled``,
+    called with the state `reset` returned (``vectorised``: the step will run under ``vmap``, where a
+    conditional computes both its branches, so a step may choose other forms); the loop then runs
+    ``step(args, carry, pose, k) -> (carry, torques, info)`` inside one ``jax.lax.scan`` with the plant
+    (``info`` any pytree), and ``rows`` turns the info stacked over samples (each leaf with a leading
+    axis K) into the run's `Diagnostics`, the same that stacking
     `step`'s would give.  ``step`` must be the same object for the same configuration (jit caches on it); ``args`` are
     what it reads and never changes (the numbers of its settings, the reference), ``carry`` its initial
     state: both pytrees, passed as arguments, so new values do not recompile.  ``restart(carry, pose)``,

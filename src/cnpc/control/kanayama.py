@@ -184,8 +184,9 @@ class KanayamaController:
         return KanayamaState(state.reference, pose, tau, True), tau, Diagnostics.of(_info(target, speeds, saturated))
 
     @float64
-    def compiled(self, state: KanayamaState) -> Compiled:
-        """The step as `pure_step`, for the compiled loop; the gains travel as an argument."""
+    def compiled(self, state: KanayamaState, vectorised: bool = False) -> Compiled:
+        """The step as `pure_step`, for the compiled loop; the gains travel as an argument (the same step
+        serves under vmap: ``vectorised`` changes nothing)."""
         ref = state.reference
         ahead = np.minimum(np.arange(ref.samples) + 1, ref.samples - 1)  # `Reference.window(k, 1)[-1]`
         args = tuple(jnp.asarray(a, dtype=jnp.float64) for a in (ref.pose, ref.v[ahead], ref.w[ahead], self.gains))

@@ -68,6 +68,7 @@ def levenberg_marquardt(
     damping: float | jnp.ndarray = 1e-2,
     *,
     has_aux: bool = False,
+    reuse_jacobian: bool = True,
 ) -> Solution:
     """Projected, monotone Levenberg–Marquardt on ``½‖residual(p)‖²`` from ``p0``.
 
@@ -84,6 +85,10 @@ def levenberg_marquardt(
     has_aux : bool
         ``residual`` returns ``(r, aux)``; ``Solution.aux`` is the aux at the solution, so the caller
         need not evaluate the residual there again.
+    reuse_jacobian : bool
+        Compute ∂r/∂p again only after a kept step (a rejected one leaves p, and the Jacobian, where they
+        were).  Under ``vmap`` a conditional runs both its branches, so there it costs a Jacobian more a
+        solve than computing it at the start of every step, which False does.
 
     Examples
     --------
@@ -94,7 +99,11 @@ def levenberg_marquardt(
     fun = _with_aux(residual, has_aux)
     jac = _with_jacobian(fun)
     p0 = jnp.clip(p0, lower, upper)
-    J0, (r0, aux0) = jac(p0)
+    if reuse_jacobian:
+        J0, (r0, aux0) = jac(p0)
+    else:  # each step computes its own
+        r0, aux0 = fun(p0)
+        J0 = jnp.zeros((r0.shape[0], p0.shape[0]), r0.dtype)
     c0 = 0.5 * r0 @ r0
 
     def jac_r(q):
@@ -104,8 +113,8 @@ def levenberg_marquardt(
     def body(_, carry):
         p, J, r, aux, stale, cost, lam, accepted = carry
         # A rejected step leaves p where it was, and ∂r/∂p with it: the Jacobian is computed again only
-        # after a step was kept (a conditional runs one branch; under vmap both, as before).
-        J, r = jax.lax.cond(stale, jac_r, lambda _: (J, r), p)
+        # after a step was kept (a conditional runs one branch; under vmap both: see ``reuse_jacobian``).
+        J, r = jax.lax.cond(stale, jac_r, lambda _: (J, r), p) if reuse_jacobian else jac_r(p)
         g, H = J.T @ r, J.T @ J
         delta = jnp.linalg.solve(H + lam * (jnp.diag(jnp.diag(H)) + EPSILON * jnp.eye(p.shape[0])), -g)
         trial = jnp.clip(p + delta, lower, upper)
@@ -123,7 +132,7 @@ def levenberg_marquardt(
             accepted + ok.astype(jnp.int32),
         )
 
-    start = (p0, J0, r0, aux0, jnp.asarray(False), c0, jnp.asarray(damping), jnp.asarray(0))
+    start = (p0, J0, r0, aux0, jnp.asarray(not reuse_jacobian), c0, jnp.asarray(damping), jnp.asarray(0))
     p, _, _, aux, _, cost, lam, accepted = jax.lax.fori_loop(0, iterations, body, start)
     return Solution(p, cost, c0, accepted, lam, aux)
 

@@ -155,6 +155,7 @@ class Config:
     terminal_weight: float = 0.0  # W_T of the terminal cost (the Lyapunov function 5.217 at the horizon's end)
     terminal_ky: float = 25.0  # the k_y of that function (1/m²)
     ff_leak: float = 0.0  # σ of the feedforward network's on-line leakage towards its off-line weights
+    vectorised: bool = False  # the step runs under vmap (`cnpc.batch`): LM's Jacobian every step, unconditional
 
     def values(self) -> Values:
         """The numbers of this configuration that the compiled step takes as an argument (`Values`)."""
@@ -381,7 +382,9 @@ def step(
         r_warm, r_law = prob.residual(jnp.clip(p0, prob.lower, prob.upper)), prob.residual(prob.fallback)
         p0 = jnp.where(r_law @ r_law < r_warm @ r_warm, prob.fallback, p0)
     if cfg.optimiser == "lm":
-        sol = levenberg_marquardt(residual, p0, prob.lower, prob.upper, cfg.iterations, has_aux=True)
+        sol = levenberg_marquardt(
+            residual, p0, prob.lower, prob.upper, cfg.iterations, has_aux=True, reuse_jacobian=not cfg.vectorised
+        )
     else:
         sol = gradient_steps(residual, p0, prob.lower, prob.upper, cfg.iterations, num.rate, has_aux=True)
     poses, taus = sol.aux
