@@ -166,7 +166,7 @@ def test_under_a_limit_the_coast_holds_the_last_fractions():
     cfg, prob, _ = _limited_problem("neural")
     assert (cfg.horizon, cfg.coast) == (2, 3)
     p = jnp.asarray([0.3, -0.2, 0.8, 0.5])
-    _, _, taus = prob.rollout(p)
+    _, (_, taus) = prob.rollout(p)
     s = jnp.zeros(2)  # at rest at sample 0
     for i, tau in enumerate(np.asarray(taus)):
         pair = p[2 * min(i, 1) : 2 * min(i, 1) + 2]
@@ -174,7 +174,7 @@ def test_under_a_limit_the_coast_holds_the_last_fractions():
         s = cfg.limits.end_speeds(s, tau)
     free, prob, _ = _limited_problem("neural", limited=False)
     assert free.coast == 1 and free.terminal_weight == 0.0
-    _, _, taus = prob.rollout(jnp.full(4, 0.01))
+    _, (_, taus) = prob.rollout(jnp.full(4, 0.01))
     np.testing.assert_allclose(np.asarray(taus[2]), np.clip(np.asarray(prob.tau_ff[2]), -0.236, 0.236), atol=1e-12)
 
 
@@ -183,8 +183,8 @@ def test_the_terminal_cost_is_the_lyapunov_function_5_217_over_l2(kind):
     cfg, prob, args = _limited_problem(kind)
     assert cfg.terminal_weight == 10.0 and cfg.terminal_ky == 25.0
     p = jnp.full(cfg.method.size(), 0.5)
-    r, poses, _ = prob.rollout(p)
-    r0, _, _ = predictive.problem(dataclasses.replace(cfg, terminal_weight=0.0), *args).rollout(p)
+    r, (poses, _) = prob.rollout(p)
+    r0, _ = predictive.problem(dataclasses.replace(cfg, terminal_weight=0.0), *args).rollout(p)
     e = np.asarray(robot_frame_error(prob.ref[-1], poses[-1], jnp))
     v = lyapunov(e, 25.0)  # ½(e_x² + e_y²) + (1 − cos e_θ)/k_y
     assert v > 1e-3

@@ -335,7 +335,7 @@ def test_the_thesis_cost_is_5_37_with_the_cases_q(identifier, reference):
         assert (cfg.q, cfg.r, cfg.coast) == (q, 1.0, 0)
         assert cfg.speed_weight == cfg.anchor == cfg.smoothing == cfg.envelope_weight == 0.0
         p = prob.lower + 0.37 * (prob.upper - prob.lower) if kind == "neural" else st["state"].p + 0.01
-        r, poses, taus = prob.rollout(p)
+        r, (poses, taus) = prob.rollout(p)
         assert np.all(np.abs(np.asarray(taus)) < cfg.max_torque)  # unsaturated: the feedback is τ − τ_ref
         d = np.asarray(prob.ref[1:4]) - np.asarray(poses)
         d[:, 2] = np.angle(np.exp(1j * d[:, 2]))
@@ -500,7 +500,7 @@ def test_the_thesis_pid_gradient_reads_the_errors_as_constants_5_155(identifier)
     kw = {"gradient": "thesis", "cost": "thesis", "mixing": "thesis", "coast": 0, "horizon": 3}
     _, prob, st = _problem(identifier, "pid", k=0, **kw)
     p = st["state"].p + 0.01
-    _, poses, taus = prob.rollout(p)
+    _, (poses, taus) = prob.rollout(p)
     assert np.all(np.abs(np.asarray(taus)) < ROBOT.max_torque)  # unsaturated, so τ_fb is the law's
     J = np.asarray(jax.jacfwd(prob.residual)(p))[9:15].reshape(3, 2, 9)  # the torque rows, √R = 1
     pose = np.asarray(load_scenario({}).initial_pose)

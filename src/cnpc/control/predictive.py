@@ -295,7 +295,7 @@ class Problem(NamedTuple):
     q_prev: jnp.ndarray  # q(k−1) (q(0) at k = 0)
     ref: jnp.ndarray  # (H + 1, 3) q_r(k … k+H)
     tau_ff: jnp.ndarray  # (H, 2) τ_ref(k … k+H−1)
-    rollout: Any  # p -> (residuals, poses (H, 3), torques (H, 2))
+    rollout: Any  # p -> (residuals, (poses (H, 3), torques (H, 2)))
     fallback: Any = None  # under a limit, a second warm start: the stabilising law's (or the initial gains)
     seen_error: Any = None  # with on-line learning, ‖q_m(k) − q(k)‖ (x, y; m) of the prediction before the update
 
@@ -328,7 +328,8 @@ def problem(
     e_prev = jnp.where(started, state.e_prev, robot_frame_error(ref[0], pose, jnp))
 
     def roll(p):
-        return rollout(cfg, p, pparams, start, ref, v, w, tau_ff, e_prev, state.p, values=num)
+        r, poses, taus = rollout(cfg, p, pparams, start, ref, v, w, tau_ff, e_prev, state.p, values=num)
+        return r, (poses, taus)
 
     lower, upper = cfg.method.bounds(tau_ff, state.p)
     fallback = None
@@ -373,20 +374,17 @@ def step(
     num = cfg.values() if values is None else values
     prob = problem(cfg, state, pose, k, track, num)
 
-    def residual(p):  # the predicted poses and torques come back with the solution: no rollout after it
-        r, poses, taus = prob.rollout(p)
-        return r, (poses, taus)
-
     p0 = state.p
     if prob.fallback is not None:  # start from whichever warm start predicts the lower cost
         r_warm, r_law = prob.residual(jnp.clip(p0, prob.lower, prob.upper)), prob.residual(prob.fallback)
         p0 = jnp.where(r_law @ r_law < r_warm @ r_warm, prob.fallback, p0)
+    # The predicted poses and torques come back with the solution (the solver's aux): no rollout after it.
     if cfg.optimiser == "lm":
         sol = levenberg_marquardt(
-            residual, p0, prob.lower, prob.upper, cfg.iterations, has_aux=True, reuse_jacobian=not cfg.vectorised
+            prob.rollout, p0, prob.lower, prob.upper, cfg.iterations, has_aux=True, reuse_jacobian=not cfg.vectorised
         )
     else:
-        sol = gradient_steps(residual, p0, prob.lower, prob.upper, cfg.iterations, num.rate, has_aux=True)
+        sol = gradient_steps(prob.rollout, p0, prob.lower, prob.upper, cfg.iterations, num.rate, has_aux=True)
     poses, taus = sol.aux
     tau = taus[0]
     ref, tau_ff = prob.ref, prob.tau_ff
