@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -143,8 +145,11 @@ def test_levenberg_marquardt_reusing_the_jacobian_after_a_rejected_step_takes_th
         return jnp.array([10 * (p[1] - p[0] ** 2), 1 - p[0], 0.3 * jnp.sin(3 * p[0] * p[1])])
 
     lower, upper = np.array([-2.0, -2.0]), np.array([0.8, 2.0])
-    for start in ([-1.2, 1.0], [1.5, -1.0], [0.3, 1.9]):
-        sol = levenberg_marquardt(residual, jnp.array(start), jnp.array(lower), jnp.array(upper), 12)
+    for start, reuse in itertools.product(([-1.2, 1.0], [1.5, -1.0], [0.3, 1.9]), (True, False)):
+        # reuse_jacobian=False: the vmapped step's form (`Config.vectorised`), a Jacobian at every step
+        sol = levenberg_marquardt(
+            residual, jnp.array(start), jnp.array(lower), jnp.array(upper), 12, reuse_jacobian=reuse
+        )
         p, cost, kept = _lm_written_out(residual, start, lower, upper, 12)
         assert 0 < int(sol.accepted) < 12  # some steps are rejected, so the reuse is exercised
         assert int(sol.accepted) == kept
