@@ -218,6 +218,14 @@ def _restarts(restart: Callable) -> Callable:
     return jax.jit(jax.vmap(restart, (None, 0)))
 
 
+@lru_cache(maxsize=8)
+def _vmapped(plant_step: Callable, step: Callable, sample_time: float, length: int) -> Callable:
+    """`chunk_scan` mapped over a chunk's runs, jitted, built once per combination (as `simulate`'s one-run
+    loop is): a new ``jax.jit`` each call would be traced and compiled again each call wherever
+    `programs.compiled` keeps nothing (``CNPC_JAX_CACHE=0``)."""
+    return jax.jit(jax.vmap(chunk_scan(plant_step, step, sample_time, length), (None, 0, 0, 0, None)))
+
+
 def _plant(side: Scenario, member: dict[str, Any]) -> tuple[Any, Any]:
     """A run's robot and disturbance: ``side``'s with the member's (already checked) draws."""
     robot = side.robot.model_copy(update=member["robot"])
@@ -241,10 +249,9 @@ def _chunk(side_data: dict[str, Any], members: list[dict[str, Any]]) -> list[Res
     params = PlantParams(*(jnp.asarray(column) for column in zip(*(PlantParams.of(*p) for p in plants), strict=True)))
     state = jnp.concatenate([poses, jnp.zeros((len(members), 2))], axis=1)
     statics = (sim.sample_time, sim.integrator, sim.substeps, side.robot.limit_wheel_speed)
-    scan = chunk_scan(parametric_step(*statics), pure.step, sim.sample_time, CHUNK)
     program = programs.compiled(
         f"batch {CHUNK} | plant {statics} | {programs.describe(pure.step)}",
-        lambda: jax.jit(jax.vmap(scan, (None, 0, 0, 0, None))),
+        lambda: _vmapped(parametric_step(*statics), pure.step, sim.sample_time, CHUNK),
         (pure.args, params, carry, state, jnp.asarray(0)),
     )
     K = reference.samples
