@@ -37,7 +37,7 @@ if TYPE_CHECKING:
     from cnpc.record import Record
 
 
-def _figure(figsize: tuple[float, float], rows: int = 1) -> Figure:
+def _figure(figsize: tuple[float, float]) -> Figure:
     """A bare Figure (not pyplot: no global state, no backend to choose, works headless) with fixed margins.
 
     The margins are in inches, room for the tick labels, an axis label and a title.  Matplotlib's
@@ -48,7 +48,7 @@ def _figure(figsize: tuple[float, float], rows: int = 1) -> Figure:
     width, height = figsize
     fig = Figure(figsize=figsize)
     fig.subplots_adjust(left=0.8 / width, right=1 - 0.15 / width, bottom=0.55 / height, top=1 - 0.35 / height,
-                        hspace=0.12 * rows / 2)  # fmt: skip
+                        hspace=0.12)  # fmt: skip
     return fig
 
 
@@ -141,7 +141,7 @@ def plot_torques(result: Record, ax: Axes | None = None) -> Axes:
 def plot_speeds(result: Record, axes: tuple[Axes, Axes] | None = None) -> tuple[Axes, Axes]:
     """Wheel and linear speeds (m/s) on one axes, angular speed (rad/s) on the other."""
     if axes is None:
-        axes = _figure((6.0, 5.0), rows=2).subplots(2, 1, sharex=True)
+        axes = _figure((6.0, 5.0)).subplots(2, 1, sharex=True)
     top, bottom = axes
     wheels = result.wheel_speeds
     top.plot(result.t, wheels[:, 0], label="v_R (right wheel)")
@@ -242,7 +242,7 @@ def plot_tuning(result: Record, axes: tuple[Axes, Axes] | None = None) -> tuple[
     feedforward's).
     """
     if axes is None:
-        axes = _figure((6.0, 5.0), rows=2).subplots(2, 1, sharex=True)
+        axes = _figure((6.0, 5.0)).subplots(2, 1, sharex=True)
     top, bottom = axes
     info = result.info
     for key, gains in info.tuned.items():

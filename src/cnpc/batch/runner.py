@@ -244,7 +244,7 @@ def _chunk(side_data: dict[str, Any], members: list[dict[str, Any]]) -> list[Res
     if pure.restart is not None:  # every run's carry from the first's, in one call
         carry = _restarts(pure.restart)(pure.carry, poses)
     else:
-        starts = [controller.compiled(controller.reset(reference, np.asarray(m["pose"])), True).carry for m in members]
+        starts = [controller.compiled(controller.reset(reference, np.asarray(m["pose"]))).carry for m in members]
         carry = jax.tree.map(lambda *leaves: jnp.stack([jnp.asarray(a) for a in leaves]), *starts)
     params = PlantParams(*(jnp.asarray(column) for column in zip(*(PlantParams.of(*p) for p in plants), strict=True)))
     state = jnp.concatenate([poses, jnp.zeros((len(members), 2))], axis=1)

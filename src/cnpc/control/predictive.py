@@ -373,7 +373,6 @@ def step(
     """
     num = cfg.values() if values is None else values
     prob = problem(cfg, state, pose, k, track, num)
-
     p0 = state.p
     if prob.fallback is not None:  # start from whichever warm start predicts the lower cost
         r_warm, r_law = prob.residual(jnp.clip(p0, prob.lower, prob.upper)), prob.residual(prob.fallback)
