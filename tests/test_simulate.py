@@ -99,8 +99,10 @@ def test_new_weights_rates_and_gains_reuse_the_compiled_loop():
     lowered = []
 
     def listen(event, duration, **kwargs):
-        if event == "/jax/core/compile/jaxpr_to_mlir_module_duration":
-            lowered.append(event)
+        # JAX lifts a NumPy array of a shape it has not lifted before by a one-op program of its own (``stage``,
+        # `jnp.asarray`): which shapes come first depends on what ran before in the process, not on the settings.
+        if event == "/jax/core/compile/jaxpr_to_mlir_module_duration" and kwargs.get("fun_name") != "jit(stage)":
+            lowered.append(kwargs.get("fun_name"))
 
     base = {"trajectory": {"kind": "circle"}, "simulation": {"samples": 30}}
     monitoring.register_event_duration_secs_listener(listen)
@@ -112,7 +114,7 @@ def test_new_weights_rates_and_gains_reuse_the_compiled_loop():
             if controller["kind"] == "kanayama":
                 changed = {"kind": "kanayama", "kx": 2.0, "ky": 20.0, "ktheta": 6.0}
             second = cnpc.run({**base, "controller": changed})
-            assert len(lowered) == before, f"{controller['kind']}: {len(lowered) - before} new compilations"
+            assert len(lowered) == before, f"{controller['kind']}: new compilations {lowered[before:]}"
             assert np.max(np.abs(second.torques - first.torques)) > 1e-6  # the new numbers took effect
     finally:
         monitoring.unregister_event_duration_listener(listen)
