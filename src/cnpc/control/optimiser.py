@@ -11,9 +11,9 @@ the cost (`cnpc.control.predictive`), so J is the thesis's quadratic cost
     Levenberg–Marquardt steps ``(JᵀJ + λ (diag JᵀJ + ε)) δ = −Jᵀ r``, each kept
     only if it lowers J (λ shrinks by 3 on success and grows by 10 on failure),
     warm-started from the previous sample's solution; the system is solved by
-    `solve_spd` (its matrix is positive definite) up to `SMALL_SYSTEM`
-    unknowns.  A few iterations converge this small least-squares problem
-    where the fixed-step rule does not (docs/thesis.md, *Scaled cost*).
+    `solve_spd` (its matrix is positive definite).  A few iterations
+    converge this small least-squares problem where the fixed-step rule does
+    not (docs/thesis.md, *Scaled cost*).
 ``gradient_steps``
     The thesis's rule (``optimiser = "thesis"``): ``p ← p − η ∂J/∂p``
     (5.38–5.50, 5.59–5.76, 5.99–5.102), ``iterations`` times, projected on
@@ -32,9 +32,6 @@ from typing import Any, NamedTuple
 from cnpc._jax import jax, jnp
 
 EPSILON = 1e-9
-SMALL_SYSTEM = 32
-"""The most unknowns `levenberg_marquardt` solves for by `solve_spd`; larger systems (the feedforward network's
-off-line training, 178 weights by default) go to LAPACK, whose blocked LU does not grow the program with n."""
 
 
 class Solution(NamedTuple):
@@ -135,7 +132,6 @@ def levenberg_marquardt(
     """
     fun = _with_aux(residual, has_aux)
     jac = _with_jacobian(fun)
-    solve = solve_spd if p0.shape[0] <= SMALL_SYSTEM else jnp.linalg.solve
     p0 = jnp.clip(p0, lower, upper)
     if reuse_jacobian:
         J0, (r0, aux0) = jac(p0)
@@ -154,7 +150,7 @@ def levenberg_marquardt(
         # after a step was kept (a conditional runs one branch; under vmap both: see ``reuse_jacobian``).
         J, r = jax.lax.cond(stale, jac_r, lambda _: (J, r), p) if reuse_jacobian else jac_r(p)
         g, H = J.T @ r, J.T @ J
-        delta = solve(H + lam * (jnp.diag(jnp.diag(H)) + EPSILON * jnp.eye(p.shape[0])), -g)
+        delta = solve_spd(H + lam * (jnp.diag(jnp.diag(H)) + EPSILON * jnp.eye(p.shape[0])), -g)
         trial = jnp.clip(p + delta, lower, upper)
         rt, aux_t = fun(trial)
         ct = 0.5 * rt @ rt
