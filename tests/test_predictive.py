@@ -10,7 +10,7 @@ import pytest
 from cnpc._jax import jax, jnp
 from cnpc.control import adaptive, feedforward, methods, predictive
 from cnpc.control.base import robot_frame_error
-from cnpc.control.optimiser import gradient_steps, levenberg_marquardt, solve_spd
+from cnpc.control.optimiser import gradient_steps, levenberg_marquardt
 from cnpc.control.registry import build_controller
 from cnpc.identify import Identifier, IdentifierSettings, train
 from cnpc.pipeline import build_plant
@@ -121,34 +121,6 @@ def test_levenberg_marquardt_is_monotone_and_projected():
     r = residual(jnp.array([0.5, 0.5]))
     expected = jnp.array([0.5, 0.5]) - 1e-3 * jax.jacfwd(residual)(jnp.array([0.5, 0.5])).T @ r
     np.testing.assert_allclose(step.p, expected)
-
-
-def test_the_spd_solve_is_lapacks_on_the_systems_lm_meets():
-    """`solve_spd` on LM's matrices ``JᵀJ + λ (diag JᵀJ + ε I)``: well posed, λ tiny on a rank-deficient J, λ huge."""
-    rng = np.random.default_rng(3)
-    for n, lam, rank in ((2, 1e-2, 2), (10, 1e-2, 10), (10, 3e-12, 4), (18, 1e6, 18), (10, 1e-5, 0)):
-        J = rng.normal(size=(40, rank)) @ rng.normal(size=(rank, n)) if rank else np.zeros((40, n))
-        H = J.T @ J
-        a = H + lam * (np.diag(np.diag(H)) + 1e-9 * np.eye(n))
-        b = rng.normal(size=n)
-        x = np.asarray(solve_spd(jnp.asarray(a), jnp.asarray(b)))
-        # backward stable: the residual is at rounding level against ‖a‖ ‖x‖, as LAPACK's is
-        assert np.linalg.norm(a @ x - b) <= 1e-12 * np.linalg.norm(a, 2) * np.linalg.norm(x) + 1e-14 * np.linalg.norm(b)
-        if np.linalg.cond(a) < 1e8:
-            np.testing.assert_allclose(x, np.linalg.solve(a, b), rtol=1e-9)
-
-
-def test_levenberg_marquardt_compiles_to_no_foreign_function_call():
-    """The LM loop is XLA kernels only: each LAPACK call of ``jnp.linalg.solve`` cost ~9 µs (docs/architecture.md)."""
-
-    def residual(p):
-        return jnp.array([10 * (p[1] - p[0] ** 2), 1 - p[0], 0.3 * jnp.sin(3 * p[0] * p[1])])
-
-    def solve(p0):
-        return levenberg_marquardt(residual, p0, -2 * jnp.ones(2), 2 * jnp.ones(2), 8).p
-
-    hlo = jax.jit(solve).lower(jnp.array([-1.2, 1.0])).compile().as_text()
-    assert "custom-call" not in hlo
 
 
 def _lm_written_out(residual, p, lower, upper, iterations, lam=1e-2):

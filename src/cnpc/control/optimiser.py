@@ -10,8 +10,7 @@ the cost (`cnpc.control.predictive`), so J is the thesis's quadratic cost
     The default (``optimiser = "lm"``): ``iterations`` projected
     Levenberg–Marquardt steps ``(JᵀJ + λ (diag JᵀJ + ε)) δ = −Jᵀ r``, each kept
     only if it lowers J (λ shrinks by 3 on success and grows by 10 on failure),
-    warm-started from the previous sample's solution; the system is solved by
-    `solve_spd` (its matrix is positive definite).  A few iterations
+    warm-started from the previous sample's solution.  A few iterations
     converge this small least-squares problem where the fixed-step rule does
     not (docs/thesis.md, *Scaled cost*).
 ``gradient_steps``
@@ -43,39 +42,6 @@ class Solution(NamedTuple):
     accepted: jnp.ndarray  # steps kept (LM) or taken (thesis rule)
     damping: jnp.ndarray  # λ after the last step (LM; a later call can go on from it)
     aux: Any = None  # with ``has_aux``, what the residual function returned beside r, at p
-
-
-def solve_spd(a: jnp.ndarray, b: jnp.ndarray) -> jnp.ndarray:
-    """The solution x of ``a x = b`` for a symmetric positive-definite ``a``, by Gauss–Jordan elimination.
-
-    Each Levenberg–Marquardt step solves ``(JᵀJ + λ (diag JᵀJ + ε I)) δ = −Jᵀ r``, whose matrix is
-    positive definite (λ > 0, ε > 0), so the elimination needs no pivoting (its pivots are those of the
-    Cholesky factorisation, squared) and is backward stable.  Written out in n rank-one updates of the
-    augmented matrix ``[a | b]``, it is a few fused elementwise kernels; ``jnp.linalg.solve`` is three
-    LAPACK calls (an LU and two triangular solves) through XLA's foreign-function interface, each of
-    which costs far more than a kernel on XLA's CPU backend (docs/architecture.md, *Kernels, not flops*).
-
-    Parameters
-    ----------
-    a : array, shape (n, n)
-        Symmetric positive definite.
-    b : array, shape (n,)
-
-    Returns
-    -------
-    array, shape (n,)
-
-    Examples
-    --------
-    >>> [round(float(v), 12) for v in solve_spd(jnp.array([[4.0, 2.0], [2.0, 3.0]]), jnp.array([2.0, 1.0]))]
-    [0.5, 0.0]
-    """
-    n = a.shape[0]
-    m = jnp.concatenate([a, b[:, None]], axis=1)
-    for i in range(n):  # static n: unrolled
-        row = m[i] / m[i, i]
-        m = (m - jnp.outer(m[:, i], row)).at[i].set(row)
-    return m[:, n]
 
 
 def _with_jacobian(residual: Callable) -> Callable:
@@ -150,7 +116,7 @@ def levenberg_marquardt(
         # after a step was kept (a conditional runs one branch; under vmap both: see ``reuse_jacobian``).
         J, r = jax.lax.cond(stale, jac_r, lambda _: (J, r), p) if reuse_jacobian else jac_r(p)
         g, H = J.T @ r, J.T @ J
-        delta = solve_spd(H + lam * (jnp.diag(jnp.diag(H)) + EPSILON * jnp.eye(p.shape[0])), -g)
+        delta = jnp.linalg.solve(H + lam * (jnp.diag(jnp.diag(H)) + EPSILON * jnp.eye(p.shape[0])), -g)
         trial = jnp.clip(p + delta, lower, upper)
         rt, aux_t = fun(trial)
         ct = 0.5 * rt @ rt
