@@ -194,6 +194,38 @@ def test_clip_has_jax_values_and_derivatives_at_every_tie():
         np.testing.assert_array_equal(jax.jacrev(ours)(x), jax.jacrev(theirs)(x))
 
 
+def test_one_buffer_gives_the_functions_outputs_bit_for_bit_as_numpy():
+    from cnpc._jax import OneBuffer
+
+    def f(x, n):
+        return {"y": jnp.sin(x) / 3.0, "kept": jnp.sum(x > 0.5)}, (x[:2].reshape(2, 1), jnp.any(x > 10.0)), n * 2
+
+    x = jnp.linspace(0.1, 1.0, 7)
+    want = jax.jit(f)(x, 3)
+    got = OneBuffer(jax.jit(f))(x, 3)
+    assert jax.tree.structure(got) == jax.tree.structure(want)
+    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
+        assert isinstance(a, np.ndarray) and a.dtype == b.dtype and a.shape == b.shape
+        np.testing.assert_array_equal(a, b)
+    assert int(got[0]["kept"]) == 4 and not bool(got[1][1]) and int(got[2]) == 6
+
+
+def test_the_written_out_step_returns_numpy_in_one_buffer(identifier):
+    # ctrl.step calls predictive.jitted, a OneBuffer: the same values as the step's own jit, as NumPy arrays.
+    scenario, ctrl = _controller(identifier, "neural", samples=16)
+    st = ctrl.reset(scenario.reference(), scenario.initial_pose)
+    args = ((st["cfg"].values(), st["track"]), st["state"], np.asarray(scenario.initial_pose), 0)
+    want = jax.jit(predictive.step_function(st["cfg"].shape()))(*args)
+    got = predictive.jitted(st["cfg"].shape())(*args)
+    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
+        assert isinstance(a, np.ndarray)
+        np.testing.assert_array_equal(a, b)
+    new, tau, _ = ctrl.step(st, scenario.initial_pose, 0)
+    np.testing.assert_array_equal(tau, want[1])
+    for a, b in zip(jax.tree.leaves(new["state"]), jax.tree.leaves(want[0]), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_neural_bounds_are_the_torque_limit_and_the_solver_reaches_them():
     method = methods.Neural(3, ROBOT.max_torque)
     tau_ff = jnp.array([[0.2, -0.1], [0.0, 0.3], [-0.236, 0.1], [0.5, 0.5]])

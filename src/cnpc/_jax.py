@@ -25,6 +25,10 @@ rule into more than one consumer, so inside the predictive step's
 forward-mode Jacobian each such division was a kernel of its own
 (docs/architecture.md, *Kernels, not flops*).  Values and derivatives are
 JAX's own, bit for bit.
+
+`OneBuffer` calls a jitted function so that its outputs come back as one
+buffer: XLA's CPU client makes each output an array of its own, and the
+predictive step's new state and figures are some fifty of them.
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ from typing import Any, TypeVar
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -105,6 +110,41 @@ def clip(x: Any, lower: Any, upper: Any) -> Any:
     return minimum(upper, maximum(lower, x))
 
 
+class OneBuffer:
+    """The jitted ``function`` called so that its outputs come back in one float64 buffer, split here in NumPy.
+
+    Its value is ``function``'s, bit for bit, as NumPy arrays of the same tree, shapes and dtypes: the
+    program is ``function``'s (a nested jit, which XLA inlines) and one concatenation of its outputs.  XLA's
+    CPU client makes each output of a program an array of its own, about 3 µs each here, and one transfer
+    of a buffer costs about as much as one of them: the predictive step's state and figures are 47 outputs,
+    and the written-out loop's step took 1.00 ms with them and 0.77 ms so (the limited lemniscate at k = 10).
+
+    The outputs' layout (tree, shapes, dtypes) is read at the first call, by ``jax.eval_shape``, which reuses
+    that call's trace; it must not change with the arguments (it depends on ``function`` alone), and every
+    output must be exact in float64 (floats, integers below 2⁵³, booleans).
+    """
+
+    def __init__(self, function: Callable[..., Any]) -> None:
+        def packed(*args: Any) -> Any:
+            return jnp.concatenate([jnp.ravel(x).astype(jnp.float64) for x in jax.tree.leaves(function(*args))])
+
+        self._function, self._packed = function, jax.jit(packed)
+        self._layout: tuple | None = None
+
+    def __call__(self, *args: Any) -> Any:
+        if self._layout is None:
+            leaves, tree = jax.tree.flatten(jax.eval_shape(self._function, *args))
+            self._layout = tree, [(x.shape, np.dtype(x.dtype), int(np.prod(x.shape))) for x in leaves]
+        tree, shapes = self._layout
+        flat = np.asarray(self._packed(*args))
+        assert flat.size == sum(size for _, _, size in shapes), "the outputs' layout changed with the arguments"
+        leaves, at = [], 0
+        for shape, dtype, size in shapes:
+            leaves.append(flat[at : at + size].reshape(shape).astype(dtype, copy=False))
+            at += size
+        return jax.tree.unflatten(tree, leaves)
+
+
 _COMPILATION_CACHE = "CNPC_COMPILATION_CACHE"
 
 
@@ -137,5 +177,5 @@ def inherit_compilation_cache() -> None:
         use_compilation_cache()
 
 
-__all__ = ["clip", "default_cache_dir", "float64", "inherit_compilation_cache", "jax", "jnp", "maximum", "minimum",
-           "use_compilation_cache", "use_float64"]  # fmt: skip
+__all__ = ["OneBuffer", "clip", "default_cache_dir", "float64", "inherit_compilation_cache", "jax", "jnp", "maximum",
+           "minimum", "use_compilation_cache", "use_float64"]  # fmt: skip

@@ -18,7 +18,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import Field, field_validator
 
-from cnpc._jax import float64, jax, jnp
+from cnpc._jax import float64, jnp
 from cnpc.control import feedforward as ffw
 from cnpc.control import methods, predictive
 from cnpc.control.base import Compiled, Diagnostics
@@ -442,8 +442,7 @@ class PredictiveController:
     def step(self, state: dict[str, Any], pose: np.ndarray, k: int) -> tuple[dict[str, Any], np.ndarray, Diagnostics]:
         """Torques for sample k from the measured pose q(k)."""
         new, tau, raw = state["step"](state["state"], np.asarray(pose, dtype=float), k, state["track"])
-        tau, raw = jax.device_get((tau, raw))  # one transfer, not one per figure
-        return {**state, "state": new}, np.asarray(tau), self.flatten(state["cfg"], raw)
+        return {**state, "state": new}, tau, self.flatten(state["cfg"], raw)  # NumPy: one transfer (`OneBuffer`)
 
     @float64
     def compiled(self, state: dict[str, Any], vectorised: bool = False) -> Compiled:
