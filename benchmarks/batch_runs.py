@@ -2,14 +2,16 @@
 
 Usage::
 
-    python benchmarks/batch_runs.py CASE KIND RUNS [KEY=VALUE ...]
+    python benchmarks/batch_runs.py CASE KIND RUNS [SEQUENTIAL] [KEY=VALUE ...]
 
-Both sides run the same RUNS draws (the plant's mass within ±20 % of the model's, the start in a box of
-±5 cm, ±5 cm, ±0.1 rad) after a warm-up that compiles them; each is timed three times and the median
-given.  The one-after-another side is `simulate`'s compiled loop per run, what each worker of
-``cnpc compare`` / ``sweep`` does (the pool spreads those over the cores; here both sides use one
-process).  Printed: runs a second each way and their ratio, and the largest difference of the two
-sides' position MSE over the runs.
+The draws are issue 19's study: the plant's mass within ±30 % of the model's, the start in a box of
+±10 cm, ±10 cm, ±0.3 rad around the scenario's.  The batch side runs all RUNS draws; the one-after-another
+side runs the first SEQUENTIAL of them (default 8), as `simulate`'s compiled loop per run, what each
+worker of ``cnpc compare`` / ``sweep`` does (the pool spreads those over the cores; here both sides use
+one process).  Each side is warmed up first (the one-after-another side compiles a loop per drawn mass:
+the plant's numbers are constants of its program), then timed three times and the median given.
+Printed: runs a second each way, their ratio, the time RUNS runs take each way, and the largest
+difference of the two sides' position MSE over the runs both ran.
 """
 
 from __future__ import annotations
@@ -28,14 +30,15 @@ from cnpc.simulate import simulate
 
 use_float64()  # the script calls cnpc's internals directly (`cnpc._jax`)
 
-VARY = ["robot.mass=mismatch:0.2", "simulation.initial_pose=box:0.05,0.05,0.1"]
+VARY = ["simulation.initial_pose=box:0.1,0.1,0.3", "robot.mass=mismatch:0.3"]
 
 
-def one_by_one(source: str, overrides: list[str], varies: list[Vary], runs: int) -> list[float]:
+def one_by_one(source: str, overrides: list[str], varies: list[Vary], runs: int, of: int) -> list[float]:
+    """The first ``runs`` of the ``of`` runs the batch side draws, one after another."""
     base = load_scenario(source, overrides)
     controller, reference = build_scenario_controller(base), plan_scenario(base).reference
     out = []
-    for drawn in draws(base, varies, runs, 0):
+    for drawn in draws(base, varies, of, 0)[:runs]:
         pose = drawn["simulation.initial_pose"]
         plant = build_plant(load_scenario(source, [*overrides, f"robot.mass={drawn['robot.mass']!r}"]))
         m = compute_metrics(simulate(plant, controller, reference, np.array(pose)))["mse"]
@@ -48,23 +51,31 @@ def batched(source: str, overrides: list[str], varies: list[Vary], runs: int) ->
     return [o.metrics["mse"]["x"] + o.metrics["mse"]["y"] for o in outcomes]
 
 
-def main(case: str, kind: str, runs: str, *overrides: str) -> None:
+def main(case: str, kind: str, runs: str, *rest: str) -> None:
+    sequential = int(rest[0]) if rest and "=" not in rest[0] else 8
+    overrides = [r for r in rest if "=" in r]
     source, sets, n = f"examples/{case}.toml", [f"controller.kind={kind}", *overrides], int(runs)
     varies = [Vary.parse(v) for v in VARY]
+    counts = {"batch": n, "one by one": min(n, sequential)}
     walls: dict[str, list[float]] = {"batch": [], "one by one": []}
     results = {}
-    for name, fn in (("batch", batched), ("one by one", one_by_one)):
-        fn(source, sets, varies, n)  # warm-up: compile
+    sides = {
+        "batch": lambda: batched(source, sets, varies, n),
+        "one by one": lambda: one_by_one(source, sets, varies, counts["one by one"], n),
+    }
+    for name, side in sides.items():
+        side()  # warm-up: compile
         for _ in range(3):
             start = time.perf_counter()
-            results[name] = fn(source, sets, varies, n)
+            results[name] = side()
             walls[name].append(time.perf_counter() - start)
-    rate = {name: n / float(np.median(w)) for name, w in walls.items()}
-    gap = float(np.max(np.abs(np.subtract(results["batch"], results["one by one"]))))
+    rate = {name: counts[name] / float(np.median(w)) for name, w in walls.items()}
+    both = counts["one by one"]
+    gap = float(np.max(np.abs(np.subtract(results["batch"][:both], results["one by one"]))))
     print(
-        f"{case} {kind} {' '.join(overrides)}, {n} runs: batch {rate['batch']:.2f} runs/s, one by one "
-        f"{rate['one by one']:.2f} runs/s, ratio {rate['batch'] / rate['one by one']:.2f}; "
-        f"largest MSE difference {gap:.2e}"
+        f"{case} {kind} {' '.join(overrides)}: batch of {n} runs {n / rate['batch']:.1f} s ({rate['batch']:.1f} "
+        f"runs/s); one by one {rate['one by one']:.2f} runs/s over {both} runs ({n / rate['one by one']:.0f} s "
+        f"for {n}); ratio {rate['batch'] / rate['one by one']:.1f}; largest MSE difference {gap:.2e}"
     )
 
 
