@@ -116,8 +116,8 @@ class OneBuffer:
     Its value is ``function``'s, bit for bit, as NumPy arrays of the same tree, shapes and dtypes: the
     program is ``function``'s (a nested jit, which XLA inlines) and one concatenation of its outputs.  XLA's
     CPU client makes each output of a program an array of its own, about 3 µs each here, and one transfer
-    of a buffer costs about as much as one of them: the predictive step's state and figures are 47 outputs,
-    and the written-out loop's step took 1.00 ms with them and 0.77 ms so (the limited lemniscate at k = 10).
+    of a buffer costs about as much as one of them: the predictive step's state, torques and figures are 46
+    outputs, and a jitted identity that returns the step's state alone took 110–150 µs a call.
 
     The outputs' layout (tree, shapes, dtypes) is read at the first call, by ``jax.eval_shape``, which reuses
     that call's trace; it must not change with the arguments (it depends on ``function`` alone), and every
