@@ -235,3 +235,18 @@ def test_the_command_writes_the_folder_and_refuses_bad_input_on_one_line(tmp_pat
         last = failed.stderr.strip().splitlines()[-1]  # argparse's usage lines come before its error
         assert problem in last and "error:" in last and "Traceback" not in failed.stderr
         assert not (tmp_path / "refused").exists()
+
+
+def test_a_figure_that_is_one_value_to_within_rounding_is_one_bin(tmp_path):
+    # Kanayama's 1000 limited lemniscate runs: every peak wheel speed the limit, give or take an ulp, and
+    # NumPy's 30 bins of that range raised (``Too many bins for data range``) after all the runs had run.
+    from cnpc.plots import plot_distributions
+
+    limit = 0.165
+    ulps = np.array([limit, np.nextafter(limit, 1.0), limit, np.nextafter(np.nextafter(limit, 1.0), 1.0)])
+    figures = {"peak": (ulps, False), "peak, log": (ulps, True), "zero": (np.zeros(5), False),
+               "spread": (np.geomspace(1e-6, 1e-2, 50), True), "none": (np.array([np.nan]), False)}  # fmt: skip
+    fig = plot_distributions(figures, "ulps", tmp_path / "d.png")
+    assert (tmp_path / "d.png").stat().st_size > 0
+    counts = [sum(p.get_height() for p in ax.patches) for ax in fig.axes[:5]]
+    assert counts == [4, 4, 5, 50, 0]

@@ -305,6 +305,19 @@ def plot_sweep(x_label: str, series: dict[str, tuple[list[float], list[float], l
     return fig
 
 
+def _bins(v: np.ndarray, log: bool) -> np.ndarray:
+    """30 bin edges over the finite ``v`` (geometric for a log scale), or one bin round a figure that is one
+    value to within rounding: a batch's peak wheel speed under the limit is the limit in every run, give or
+    take an ulp, and NumPy cannot cut 30 finite bins from a range of 10⁻¹⁷."""
+    low, high = float(v.min()), float(v.max())
+    if high - low <= 1e-9 * max(abs(low), abs(high)):
+        if log:
+            return np.array([low / 1.001, high * 1.001])
+        pad = 1e-3 * max(abs(low), abs(high)) or 0.5
+        return np.array([low - pad, high + pad])
+    return np.geomspace(low, high, 31) if log else np.linspace(low, high, 31)
+
+
 def plot_distributions(figures: dict[str, tuple[np.ndarray, bool]], title: str, path: Path) -> Figure:
     """A batch's figures, one histogram each (``name → (values, log scale)``; non-finite values left out).
 
@@ -316,8 +329,7 @@ def plot_distributions(figures: dict[str, tuple[np.ndarray, bool]], title: str, 
         v = np.asarray(values, dtype=float)
         v = v[np.isfinite(v) & (v > 0 if log else True)]
         if v.size:
-            bins = np.geomspace(v.min(), v.max(), 30) if log and v.max() > v.min() else 30
-            ax.hist(v, bins=bins, color="tab:blue", alpha=0.8)
+            ax.hist(v, bins=_bins(v, log), color="tab:blue", alpha=0.8)
             for q, style in ((50, "-"), (5, ":"), (95, ":")):
                 ax.axvline(np.percentile(v, q), color="black", linestyle=style, linewidth=0.8)
         ax.set(xlabel=name, ylabel="runs", xscale="log" if log and v.size else "linear")
