@@ -62,9 +62,8 @@ def table(rows: list[dict[str, Any]]) -> Any:
         kinds = {_kind(v) for v in values} - {"none"}
         if len(kinds) > 1 or kinds & {"other"}:
             values = [None if v is None else v if isinstance(v, str) else json.dumps(v) for v in values]
-        elif kinds == {"number"}:
-            values = [None if v is None else float(v) if any(isinstance(w, float) for w in values) else v
-                      for v in values]  # fmt: skip
+        elif kinds == {"number"} and any(isinstance(v, float) for v in values):  # once a column, not a row
+            values = [None if v is None else float(v) for v in values]
         elif kinds == {"numbers"}:
             values = [None if v is None else [float(a) for a in v] for v in values]
         columns[name] = pa.array(values)
