@@ -44,6 +44,8 @@ UNREACHABLE = {  # (file, function) → why no scenario, command-line argument o
     ("cnpc/hardware/servo.py", "fit_servo_curve"): "Python API only: no command fits a servo curve",
     ("cnpc/hardware/servo.py", "_monotonic"): "ServoCurve is Python API only: the export uses the thesis's (7.4)",
     ("cnpc/__init__.py", "__getattr__"): "the module attribute protocol: AttributeError is what Python expects",
+    ("cnpc/_jax.py", "__call__"): "OneBuffer's layout: the predictive step's outputs follow its Config.shape alone, "
+    "and predictive.jitted makes one OneBuffer a shape",
 }
 
 
