@@ -10,9 +10,6 @@ import tempfile
 import pytest
 from hypothesis import settings
 
-# No on-disk XLA cache for the suite and its CLI subprocesses (see cnpc._jax): set before cnpc is imported.
-os.environ["CNPC_JAX_CACHE"] = "0"
-
 # The tests call cnpc's internals (networks, optimisers, steps) directly, outside the public entry points
 # that switch JAX's 64-bit mode on for themselves (`cnpc._jax.float64`): the suite asks for it globally.
 # Its CLI subprocesses do not, and tests/test_x64.py checks that the public paths need no global setting.
@@ -50,17 +47,27 @@ def _release_compiled_programs():
 
 @pytest.fixture(scope="session", autouse=True)
 def _identifier_cache():
-    """One identifier cache for the whole session (and its CLI subprocesses), unless one is set.
+    """One cache folder for the whole session (and its CLI subprocesses), unless one is set.
 
     The default scenario's controller predicts with the learned identifier:
     the first test that needs it trains it (about a minute), every later one
-    loads it.
+    loads it.  XLA's compiled programs and cnpc's exported loops are kept there
+    too (`cnpc._jax.use_compilation_cache`), so a CLI subprocess, or a module
+    after `_release_compiled_programs`, loads what an earlier one compiled: a
+    full run here took 1935 s with them in memory only and 1452 s so.  (The
+    suite kept them in memory only after two full runs aborted in XLA's
+    serialisation while processes shared the unbounded cache; the bounded cache
+    has taken a file lock round every read and write since.)
     """
+    from cnpc._jax import use_compilation_cache
+
     if "CNPC_CACHE_DIR" in os.environ:
+        use_compilation_cache()
         yield
         return
     with tempfile.TemporaryDirectory(prefix="cnpc-cache-") as folder:
         os.environ["CNPC_CACHE_DIR"] = folder
+        use_compilation_cache()  # XLA's programs and cnpc's exported loops in the session's folder too
         try:
             yield
         finally:

@@ -154,8 +154,8 @@ def use_compilation_cache() -> None:
 
     A second run of a scenario then skips XLA's compilation of the controller step and the
     feedforward training (measured: a 100-sample run from 9.8 s to 4.5 s).  ``CNPC_JAX_CACHE=0`` keeps
-    them in memory only (the test suite does: twice a full run aborted inside XLA's serialisation of an
-    executable for the on-disk cache while other processes shared it).  The ``cnpc`` command calls this.
+    them in memory only.  The ``cnpc`` command calls this, and so does the test suite, in its session's
+    own cache folder (its CLI subprocesses and the modules after the first reuse what one compiled).
     """
     if os.environ.get("CNPC_JAX_CACHE", "1") == "0":
         return
