@@ -323,7 +323,8 @@ def plot_distributions(figures: dict[str, tuple[np.ndarray, bool]], title: str, 
 
     Saved to ``path``.
     """
-    fig = Figure(figsize=(9.0, 6.0), layout="constrained")
+    fig = _figure((9.0, 6.0))
+    fig.subplots_adjust(top=1 - 0.5 / 6.0, wspace=0.22, hspace=0.42)  # room for the title and each axis label
     axes = fig.subplots(2, math.ceil(len(figures) / 2)).ravel()
     for ax, (name, (values, log)) in zip(axes, figures.items(), strict=False):
         v = np.asarray(values, dtype=float)
