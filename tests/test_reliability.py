@@ -242,6 +242,22 @@ def test_an_interrupted_run_leaves_nothing(tmp_path_factory, signum, after):
     assert list(work.iterdir()) == []
 
 
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_the_interrupt_handler_leaves_with_its_status_whatever_fails_in_it(signum):
+    # A SIGINT 0.02 s in landed inside rich's import of weakref, and the handler's own import of
+    # multiprocessing.util then failed on the half-made module: a traceback instead of status 130.  The handler
+    # imports nothing now, and leaves as it says even when what it calls raises.
+    code = (
+        "import cnpc.cli as cli, cnpc.pending as pending\n"
+        "def boom():\n    raise AttributeError('half-made module')\n"
+        f"cli.abandon = pending.abandon = boom\ncli.Interrupts._handle({int(signum)}, None)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 128 + signum, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert proc.stderr.strip() == ("interrupted" if signum == signal.SIGINT else "terminated")
+
+
 def test_stale_temporary_folders_are_swept(tmp_path):
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
     stale = tmp_path / f".run.tmp-{int(dead.stdout)}-abc123"

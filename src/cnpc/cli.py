@@ -12,6 +12,8 @@ status 2 and no traceback.
 from __future__ import annotations
 
 import argparse
+import multiprocessing
+import multiprocessing.util
 import os
 import signal
 import sys
@@ -26,6 +28,7 @@ if TYPE_CHECKING:
     from cnpc.scenario import Scenario
 
 from cnpc.errors import CnpcError
+from cnpc.pending import abandon
 from cnpc.reproduce import TABLES
 
 EXIT_USAGE = 2
@@ -60,19 +63,19 @@ class Interrupts:
 
     @staticmethod
     def _handle(signum: int, frame: FrameType | None) -> None:
-        import multiprocessing
-        import multiprocessing.util
-
-        from cnpc.pending import abandon
-
-        abandon()
-        for child in multiprocessing.active_children():
-            child.terminate()
-        # the pool's semaphores: unlinked here (finalisers of priority ≥ 0, as the interpreter's exit runs them),
-        # or the resource tracker warns of "leaked semaphore objects" as the process leaves
-        multiprocessing.util._run_finalizers(0)
-        os.write(2, b"interrupted\n" if signum == signal.SIGINT else b"terminated\n")
-        os._exit(128 + signum)
+        # What it calls is imported with the module, not here: a signal that lands inside an import (rich's of
+        # weakref, 0.02 s in) ran the handler's own import of multiprocessing.util against the half-made
+        # weakref, and its AttributeError escaped as a traceback.  Whatever fails here, it leaves as it says.
+        try:
+            abandon()
+            for child in multiprocessing.active_children():
+                child.terminate()
+            # the pool's semaphores: unlinked here (finalisers of priority ≥ 0, as the interpreter's exit runs
+            # them), or the resource tracker warns of "leaked semaphore objects" as the process leaves
+            multiprocessing.util._run_finalizers(0)
+        finally:
+            os.write(2, b"interrupted\n" if signum == signal.SIGINT else b"terminated\n")
+            os._exit(128 + signum)
 
 
 def _scenario_command(sub: argparse._SubParsersAction, name: str, help_text: str, suffix: str) -> None:
