@@ -129,19 +129,19 @@ class OneBuffer:
             return jnp.concatenate([jnp.ravel(x).astype(jnp.float64) for x in jax.tree.leaves(function(*args))])
 
         self._function, self._packed = function, jax.jit(packed)
-        self._layout: tuple | None = None
+        self._layout: tuple | None = None  # the tree; a leaf's (start, end, shape, dtype to cast to or None)
 
     def __call__(self, *args: Any) -> Any:
         if self._layout is None:
             leaves, tree = jax.tree.flatten(jax.eval_shape(self._function, *args))
-            self._layout = tree, [(x.shape, np.dtype(x.dtype), int(np.prod(x.shape))) for x in leaves]
-        tree, shapes = self._layout
+            ends = np.cumsum([int(np.prod(x.shape)) for x in leaves]).tolist()
+            cast = [None if np.dtype(x.dtype) == np.float64 else np.dtype(x.dtype) for x in leaves]
+            self._layout = tree, list(zip([0, *ends[:-1]], ends, [x.shape for x in leaves], cast, strict=True))
+        tree, parts = self._layout
         flat = np.asarray(self._packed(*args))
-        assert flat.size == sum(size for _, _, size in shapes), "the outputs' layout changed with the arguments"
-        leaves, at = [], 0
-        for shape, dtype, size in shapes:
-            leaves.append(flat[at : at + size].reshape(shape).astype(dtype, copy=False))
-            at += size
+        assert flat.size == parts[-1][1], "the outputs' layout changed with the arguments"
+        leaves = [flat[a:b].reshape(shape) if dtype is None else flat[a:b].reshape(shape).astype(dtype)
+                  for a, b, shape, dtype in parts]  # fmt: skip
         return jax.tree.unflatten(tree, leaves)
 
 
