@@ -305,6 +305,7 @@ def test_scenarios_inside_the_bounds_run_to_a_complete_folder(data):
     except CnpcError as exc:
         _assert_refusal(exc)
         _tally("runnable", "refused")
+        _tally(f"runnable, {data['controller']['kind']}", "refused")
         return
     assert time.perf_counter() - start < 300
     torques = np.asarray(result.torques)
@@ -315,6 +316,7 @@ def test_scenarios_inside_the_bounds_run_to_a_complete_folder(data):
         _assert_whole_folder(out, scenario, result)
         assert sorted(p.name for p in (out / "plots").iterdir()), "no plots"
     _tally("runnable", "ran")
+    _tally(f"runnable, {data['controller']['kind']}", "ran")
 
 
 @pytest.fixture(scope="module", autouse=True)
