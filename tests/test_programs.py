@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
@@ -71,3 +72,24 @@ def test_a_run_through_the_exported_loop_is_the_written_out_run(on_disk, monkeyp
     assert len(list((tmp_path / programs.FOLDER).iterdir())) == 1
     _same_run(first, second, 0.0)
     _same_run(first, _written_out(scenario))
+
+
+def test_the_caches_of_trained_things_key_on_the_code_that_trains_them(monkeypatch):
+    """A feedforward network or an identifier cached by other code is not read back (docs/thesis.md, D7a)."""
+    from cnpc.control import feedforward
+    from cnpc.identify import cache
+    from cnpc.robot import Disturbance, Plant, RobotParams
+
+    root = Path(programs.__file__).parent
+    assert programs.source_digest(("nn",)) != programs.source_digest(("identify",)) != programs.source_digest()
+    assert programs.source_digest(("nn", "no-such-part")) == programs.source_digest(("nn",))
+    assert (root / "nn").is_dir() and all((root / part).exists() for part in (*feedforward.CODE, *cache.CODE))
+    plant = Plant(RobotParams(), Disturbance(), 0.5)
+    settings = cnpc.identify.IdentifierSettings()
+    keys = {}
+    for code in ("today's", "tomorrow's"):
+        monkeypatch.setattr(feedforward, "source_digest", lambda parts, code=code: f"{parts} {code}")
+        monkeypatch.setattr(cache, "source_digest", lambda parts, code=code: f"{parts} {code}")
+        ff = feedforward.cache_key("predictor", {"w": np.ones(2)}, (np.zeros(3),), {"hidden": 16})
+        keys[code] = (ff, cache.cache_key(plant, settings, 0))
+    assert keys["today's"][0] != keys["tomorrow's"][0] and keys["today's"][1] != keys["tomorrow's"][1]

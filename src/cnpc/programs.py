@@ -40,12 +40,22 @@ MEMORY = 32
 _LOADED: OrderedDict[str, Any] = OrderedDict()
 
 
-@lru_cache(maxsize=1)
-def _source_digest() -> str:
-    """A digest of every Python file of the package: a change to any of them names new programs."""
+@lru_cache(maxsize=8)
+def source_digest(parts: tuple[str, ...] = ()) -> str:
+    """A digest of JAX's version and cnpc's Python files: a change to any of them names new cache entries.
+
+    Parameters
+    ----------
+    parts : tuple of str
+        The package's subfolders and files to digest (``("identify", "robot.py")``); empty: all of it.
+        A cache of something trained digests the code that trains it, so an upgrade trains it again.
+    """
     root = Path(__file__).parent
     h = hashlib.sha256(jax.__version__.encode())
-    for path in sorted(root.rglob("*.py")):
+    paths = sorted(root.rglob("*.py"))
+    if parts:
+        paths = [p for p in paths if p.relative_to(root).parts[0] in parts]
+    for path in paths:
         h.update(str(path.relative_to(root)).encode())
         h.update(path.read_bytes())
     return h.hexdigest()
@@ -81,7 +91,7 @@ def _register(tree: Any) -> None:
 def _key(description: str, args: tuple) -> str:
     leaves, structure = jax.tree.flatten(args)
     shapes = [(tuple(jax.numpy.shape(a)), str(jax.numpy.result_type(a))) for a in leaves]
-    text = f"{_source_digest()}|{description}|{structure}|{shapes}"
+    text = f"{source_digest()}|{description}|{structure}|{shapes}"
     return hashlib.sha256(text.encode()).hexdigest()[:32]
 
 

@@ -50,6 +50,7 @@ from cnpc.control.base import robot_frame_error, speed_estimate
 from cnpc.control.optimiser import levenberg_marquardt
 from cnpc.identify.model import save_npz
 from cnpc.nn.mlp import MlpParams, init_mlp, mlp
+from cnpc.programs import source_digest
 from cnpc.robot import RobotParams, inverse_dynamics
 from cnpc.settings import Settings
 
@@ -368,9 +369,18 @@ def thesis_update(predictor, pparams, s, ff: Feedforward, history: tuple, pose, 
     return ff._replace(params=unravel(flat - rate * vjp(e)[0]))
 
 
+CODE = ("control", "identify", "nn", "robot.py", "_jax.py")
+"""The package's code a network's training runs through (`cnpc.programs.source_digest`): part of its cache key."""
+
+
 def cache_key(predictor: Any, pparams: Any, arrays: tuple[np.ndarray, ...], details: dict[str, Any]) -> str:
-    """A key that changes with anything that changes `train_feedforward`'s result."""
+    """A key that changes with anything that changes `train_feedforward`'s result, the code that trains included.
+
+    Without the code's digest, a network cached by an older release went on being used after the training
+    changed, and one run of a scenario differed from another's by 1e-5 m from its first sample.
+    """
     digest = hashlib.sha256(repr(predictor).encode())
+    digest.update(source_digest(CODE).encode())
     for leaf in [*jax.tree.leaves(pparams), *arrays]:
         digest.update(np.ascontiguousarray(np.asarray(leaf, dtype=float)).tobytes())
     digest.update(json.dumps(details, sort_keys=True, default=str).encode())
