@@ -67,9 +67,10 @@ def test_a_run_through_the_exported_loop_is_the_written_out_run(on_disk, monkeyp
     monkeypatch.setattr(programs, "default_cache_dir", lambda: tmp_path)
     scenario = cnpc.load_scenario({"trajectory": {"kind": "circle"}, "simulation": {"samples": 30}})
     first = cnpc.run(scenario)
+    entries = sorted((tmp_path / programs.FOLDER).iterdir())  # the loop (and a feedforward training's)
     programs.forget()  # as a new process
     second = cnpc.run(scenario)  # reads the exported loop back
-    assert len(list((tmp_path / programs.FOLDER).iterdir())) == 1
+    assert entries and sorted((tmp_path / programs.FOLDER).iterdir()) == entries
     _same_run(first, second, 0.0)
     _same_run(first, _written_out(scenario))
 
@@ -88,8 +89,46 @@ def test_the_caches_of_trained_things_key_on_the_code_that_trains_them(monkeypat
     settings = cnpc.identify.IdentifierSettings()
     keys = {}
     for code in ("today's", "tomorrow's"):
-        monkeypatch.setattr(feedforward, "source_digest", lambda parts, code=code: f"{parts} {code}")
-        monkeypatch.setattr(cache, "source_digest", lambda parts, code=code: f"{parts} {code}")
+        monkeypatch.setattr(programs, "source_digest", lambda parts, code=code: f"{parts} {code}")
         ff = feedforward.cache_key("predictor", {"w": np.ones(2)}, (np.zeros(3),), {"hidden": 16})
         keys[code] = (ff, cache.cache_key(plant, settings, 0))
     assert keys["today's"][0] != keys["tomorrow's"][0] and keys["today's"][1] != keys["tomorrow's"][1]
+
+
+def test_the_feedforward_training_runs_exported_programs_and_gives_the_plain_jits_network(
+    on_disk, tmp_path, monkeypatch
+):
+    """Its stages are exported programs on disk (issue 18, item 2): a new process loads them instead of tracing
+    the training again, and the network is the one the plain jit trains, bit for bit."""
+    from cnpc._jax import float64
+    from cnpc.control import feedforward
+    from cnpc.control.predictor import make_predictor
+    from cnpc.robot import RobotParams
+
+    robot = RobotParams()
+    scenario = cnpc.load_scenario({"trajectory": {"kind": "circle"}, "simulation": {"samples": 12}})
+    ref = scenario.reference()
+    predictor, pparams = make_predictor("model", None, robot, 0.5)
+    settings = feedforward.FeedforwardSettings(fit_iterations=5, indirect_iterations=3)
+
+    @float64
+    def train():
+        ff, report = feedforward.train_feedforward(
+            predictor, pparams, ref.pose, ref.v, ref.w, robot, 0.5, np.array([0.05, 0.05, 0.1]), settings
+        )
+        return [np.asarray(leaf) for leaf in jax.tree.leaves(ff)], report
+
+    monkeypatch.setattr(programs, "default_cache_dir", lambda: tmp_path)
+    first = train()
+    entries = sorted((tmp_path / programs.FOLDER).iterdir())
+    assert len(entries) == 4  # each stage's LM chunk and cost
+    programs.forget()  # as a new process: loaded, not traced
+    traced = []
+    monkeypatch.setattr(feedforward, "_stage_residual", lambda *a: traced.append(a))  # called when traced
+    again = train()
+    monkeypatch.undo()
+    monkeypatch.setenv("CNPC_JAX_CACHE", "0")  # the plain jit, compiled in memory
+    plain = train()
+    assert not traced and sorted((tmp_path / programs.FOLDER).iterdir()) == entries
+    for other in (again, plain):
+        assert all(np.array_equal(a, b) for a, b in zip(first[0], other[0], strict=True)) and first[1] == other[1]

@@ -45,12 +45,12 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 from pydantic import Field
 
+from cnpc import programs
 from cnpc._jax import clip, jax, jnp
 from cnpc.control.base import robot_frame_error, speed_estimate
 from cnpc.control.optimiser import levenberg_marquardt
 from cnpc.identify.model import save_npz
 from cnpc.nn.mlp import MlpParams, init_mlp, mlp
-from cnpc.programs import source_digest
 from cnpc.robot import RobotParams, inverse_dynamics
 from cnpc.settings import Settings
 
@@ -229,38 +229,51 @@ def _stage_residual(stage, predictor, pparams, unflat, pose, targets, weight, sc
     return fit if stage == "fit" else indirect
 
 
-@partial(jax.jit, static_argnums=(0, 1, 9, 10, 11))
-def _chunk(stage, predictor, pparams, ff0, flat, damping, pose, targets, weight, robot, ts, iterations, scale):
+def _chunk(pparams, ff0, flat, damping, pose, targets, weight, scale, *, stage, predictor, robot, ts, iterations):
+    """``iterations`` LM iterations of ``stage`` from ``flat``: the weights and the damping after them."""
     _, unflat = _ravel(ff0)
     residual = _stage_residual(stage, predictor, pparams, unflat, pose, targets, weight, scale, robot, ts)
     big = jnp.full_like(flat, 1e3)
-    return levenberg_marquardt(residual, flat, -big, big, iterations, damping)
+    sol = levenberg_marquardt(residual, flat, -big, big, iterations, damping)
+    return sol.p, sol.damping
 
 
-@partial(jax.jit, static_argnums=(0, 1, 8, 9))
-def _cost(stage, predictor, pparams, ff0, flat, pose, targets, weight, robot, ts, scale):
+def _cost(pparams, ff0, flat, pose, targets, weight, scale, *, stage, predictor, robot, ts):
+    """½‖r‖² of ``stage`` at ``flat``."""
     _, unflat = _ravel(ff0)
     r = _stage_residual(stage, predictor, pparams, unflat, pose, targets, weight, scale, robot, ts)(flat)
     return 0.5 * r @ r
 
 
+def _program(function: Any, args: tuple, **settings: Any) -> Any:
+    """``function`` with its ``settings`` fixed, compiled for ``args`` through an exported program on disk.
+
+    `cnpc.programs.compiled`: a new process loads the traced program instead of tracing the training again
+    (the first network of a process took 2.3-3.1 s with XLA's programs cached on disk, 0.5-0.8 s the next).
+    """
+    bound = partial(function, **settings)
+    return programs.compiled(f"feedforward {programs.describe(bound)}", lambda: jax.jit(bound), args)
+
+
 def _train(predictor, pparams, ff0, pose, targets, weight, scale, fit_iterations, indirect_iterations, robot, ts):
     """Both stages, CHUNK iterations a compiled call: (network, fit cost, E before and after stage 2)."""
     flat, unflat = _ravel(ff0)
+    data = (pose, targets, weight, scale)
     costs = {}
     for stage, iterations in (("fit", fit_iterations), ("indirect", indirect_iterations)):
+        fixed = {"stage": stage, "predictor": predictor, "robot": robot, "ts": ts}
+        cost = _program(_cost, (pparams, ff0, flat, *data), **fixed)
         if stage == "indirect":
-            costs["before"] = _cost(stage, predictor, pparams, ff0, flat, pose, targets, weight, robot, ts, scale)
+            costs["before"] = cost(pparams, ff0, flat, *data)
         damping = jnp.asarray(1e-2)
         done = 0
         while done < iterations:
             n = min(CHUNK, iterations - done)
-            sol = _chunk(stage, predictor, pparams, ff0, flat, damping, pose, targets, weight, robot, ts, n, scale)
-            flat, damping, done = sol.p, sol.damping, done + n
-        if stage == "fit":
-            costs["fit"] = _cost(stage, predictor, pparams, ff0, flat, pose, targets, weight, robot, ts, scale)
-    after = _cost("indirect", predictor, pparams, ff0, flat, pose, targets, weight, robot, ts, scale)
-    return unflat(flat), costs["fit"], costs["before"], after
+            args = (pparams, ff0, flat, damping, *data)
+            flat, damping = _program(_chunk, args, **fixed, iterations=n)(*args)
+            done += n
+        costs[stage] = cost(pparams, ff0, flat, *data)
+    return unflat(flat), costs["fit"], costs["before"], costs["indirect"]
 
 
 def train_feedforward(
@@ -380,7 +393,7 @@ def cache_key(predictor: Any, pparams: Any, arrays: tuple[np.ndarray, ...], deta
     changed, and one run of a scenario differed from another's by 1e-5 m from its first sample.
     """
     digest = hashlib.sha256(repr(predictor).encode())
-    digest.update(source_digest(CODE).encode())
+    digest.update(programs.source_digest(CODE).encode())
     for leaf in [*jax.tree.leaves(pparams), *arrays]:
         digest.update(np.ascontiguousarray(np.asarray(leaf, dtype=float)).tobytes())
     digest.update(json.dumps(details, sort_keys=True, default=str).encode())

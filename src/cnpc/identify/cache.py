@@ -6,12 +6,12 @@ import hashlib
 import json
 from pathlib import Path
 
+from cnpc import programs
 from cnpc._jax import default_cache_dir, float64
 from cnpc.identify.model import FILE_VERSION, Identifier
 from cnpc.identify.series import Progress
 from cnpc.identify.settings import IdentifierSettings
 from cnpc.identify.training import train
-from cnpc.programs import source_digest
 from cnpc.robot import Plant
 
 CODE = ("identify", "nn", "robot.py", "_jax.py")
@@ -22,7 +22,7 @@ def cache_key(plant: Plant, settings: IdentifierSettings, seed: int) -> str:
     """A key that changes with anything that changes the trained identifier, the code that trains it included."""
     blob = {
         "version": FILE_VERSION,
-        "code": source_digest(CODE),
+        "code": programs.source_digest(CODE),
         "robot": plant.robot.model_dump(mode="json"),
         "disturbance": plant.disturbance.model_dump(mode="json"),
         "sample_time": plant.sample_time,
