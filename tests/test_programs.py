@@ -121,7 +121,7 @@ def test_the_feedforward_training_runs_exported_programs_and_gives_the_plain_jit
     monkeypatch.setattr(programs, "default_cache_dir", lambda: tmp_path)
     first = train()
     entries = sorted((tmp_path / programs.FOLDER).iterdir())
-    assert len(entries) == 4  # each stage's LM chunk and cost
+    assert len(entries) == 5  # the initial weights, and each stage's LM chunk and cost
     programs.forget()  # as a new process: loaded, not traced
     traced = []
     monkeypatch.setattr(feedforward, "_stage_residual", lambda *a: traced.append(a))  # called when traced

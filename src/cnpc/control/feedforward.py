@@ -255,9 +255,26 @@ def _program(function: Any, args: tuple, **settings: Any) -> Any:
     return programs.compiled(f"feedforward {programs.describe(bound)}", lambda: jax.jit(bound), args)
 
 
+def _initial_weights(seed, *, hidden):
+    """The network's initial weights (`cnpc.nn.mlp.init_mlp` from ``PRNGKey(seed)``) as a tuple, one program."""
+    return tuple(init_mlp(jax.random.PRNGKey(seed), N_INPUTS, hidden, 2))
+
+
+def _host_ravel(params: MlpParams) -> tuple[jnp.ndarray, Any]:
+    """`_ravel`'s vector and map back, in NumPy: the same values, no eager kernels to compile in a new process."""
+    leaves = [np.asarray(leaf) for leaf in params]
+    ends = np.cumsum([leaf.size for leaf in leaves])
+
+    def unravel(flat: Any) -> MlpParams:
+        parts = np.split(np.asarray(flat), ends[:-1])
+        return MlpParams(*(jnp.asarray(part.reshape(leaf.shape)) for part, leaf in zip(parts, leaves, strict=True)))
+
+    return jnp.asarray(np.concatenate([leaf.ravel() for leaf in leaves])), unravel
+
+
 def _train(predictor, pparams, ff0, pose, targets, weight, scale, fit_iterations, indirect_iterations, robot, ts):
     """Both stages, CHUNK iterations a compiled call: (network, fit cost, E before and after stage 2)."""
-    flat, unflat = _ravel(ff0)
+    flat, unravel = _host_ravel(ff0.params)
     data = (pose, targets, weight, scale)
     costs = {}
     for stage, iterations in (("fit", fit_iterations), ("indirect", indirect_iterations)):
@@ -273,7 +290,7 @@ def _train(predictor, pparams, ff0, pose, targets, weight, scale, fit_iterations
             flat, damping = _program(_chunk, args, **fixed, iterations=n)(*args)
             done += n
         costs[stage] = cost(pparams, ff0, flat, *data)
-    return unflat(flat), costs["fit"], costs["before"], costs["indirect"]
+    return ff0._replace(params=unravel(flat)), costs["fit"], costs["before"], costs["indirect"]
 
 
 def train_feedforward(
@@ -312,7 +329,8 @@ def train_feedforward(
         ``fit_cost`` (stage 1), ``indirect_cost_before`` and ``indirect_cost`` (E before and after stage 2).
     """
     mean, std = normalisation(pose, robot.max_torque)
-    params = init_mlp(jax.random.PRNGKey(settings.seed), N_INPUTS, settings.hidden, 2)
+    seed = jnp.asarray(settings.seed)
+    params = MlpParams(*_program(_initial_weights, (seed,), hidden=settings.hidden)(seed))
     ff0 = Feedforward(params, jnp.asarray(mean), jnp.asarray(std))
     targets = jnp.asarray(reference_torques(v, w, robot, ts))
     weight = corner_weights(pose.shape[0], corners)
