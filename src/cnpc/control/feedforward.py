@@ -248,8 +248,9 @@ def _cost(pparams, ff0, flat, pose, targets, weight, scale, *, stage, predictor,
 def _program(function: Any, args: tuple, **settings: Any) -> Any:
     """``function`` with its ``settings`` fixed, compiled for ``args`` through an exported program on disk.
 
-    `cnpc.programs.compiled`: a new process loads the traced program instead of tracing the training again
-    (the first network of a process took 2.3-3.1 s with XLA's programs cached on disk, 0.5-0.8 s the next).
+    `cnpc.programs.compiled`: a new process loads the traced program instead of tracing the training again.
+    With the initial weights in one program too, a process's first network of a thesis reference went from
+    2.6-3.1 s to 1.4-1.9 s (``benchmarks/feedforward_training.py``); the arithmetic alone is 0.6-1.2 s.
     """
     bound = partial(function, **settings)
     return programs.compiled(f"feedforward {programs.describe(bound)}", lambda: jax.jit(bound), args)
