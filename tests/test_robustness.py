@@ -8,7 +8,9 @@ must end in a complete result or a `CnpcError` with one line that names the
 key, never another exception, never a long wait.
 
 CI runs a few dozen examples of each (a quarter of that of the scenarios that run); ``CNPC_FUZZ_EXAMPLES=3000 pytest
-tests/test_robustness.py -s`` runs thousands and prints the counts.
+tests/test_robustness.py -s`` runs thousands and prints the counts, and ``CNPC_FUZZ_EXAMPLES=12000 pytest
+tests/test_robustness.py -k complete_folder -s`` 3,000 of the scenarios that run (1 h 46 min on one core here,
+96 % of them ran).
 """
 
 from __future__ import annotations
