@@ -10,6 +10,11 @@ from cnpc._jax import use_float64
 use_float64()  # the benchmarks call cnpc's internals directly (`cnpc._jax`)
 
 
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
+    """No workers (the ``-n auto`` of pyproject.toml is the test suite's): a benchmark times one process alone."""
+    return 0
+
+
 @pytest.fixture(autouse=True)
 def _repository_root():
     old = Path.cwd()

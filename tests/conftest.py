@@ -45,33 +45,43 @@ def _release_compiled_programs():
         ctypes.CDLL("libc.so.6").malloc_trim(0)
 
 
-@pytest.fixture(scope="session", autouse=True)
-def _identifier_cache():
-    """One cache folder for the whole session (and its CLI subprocesses), unless one is set.
+def pytest_configure(config: pytest.Config) -> None:
+    """One cache folder for the whole run, its workers and their CLI subprocesses, unless one is set.
 
     The default scenario's controller predicts with the learned identifier:
-    the first test that needs it trains it (about a minute), every later one
-    loads it.  XLA's compiled programs and cnpc's exported loops are kept there
-    too (`cnpc._jax.use_compilation_cache`), so a CLI subprocess, or a module
-    after `_release_compiled_programs`, loads what an earlier one compiled: a
-    full run here took 1935 s with them in memory only and 1452 s so.  (The
-    suite kept them in memory only after two full runs aborted in XLA's
-    serialisation while processes shared the unbounded cache; the bounded cache
-    has taken a file lock round every read and write since.)
+    the first test that needs it trains it (about a minute), every later one,
+    in any worker, loads it (a worker that misses while another trains waits
+    for it: `cnpc.pending.made_once`).  XLA's compiled programs and cnpc's
+    exported loops are kept there too (`cnpc._jax.use_compilation_cache`), so
+    a CLI subprocess, a module after `_release_compiled_programs` or another
+    worker loads what an earlier one compiled: a full run here took 1935 s
+    with them in memory only and 1452 s so.  (The suite kept them in memory
+    only after two full runs aborted in XLA's serialisation while processes
+    shared the unbounded cache; the bounded cache has taken a file lock round
+    every read and write since.)  The folder is made here, before pytest-xdist
+    starts its workers, which inherit the environment.
     """
+    if "CNPC_CACHE_DIR" in os.environ or hasattr(config, "workerinput"):
+        return
+    folder = tempfile.TemporaryDirectory(prefix="cnpc-cache-")
+    os.environ["CNPC_CACHE_DIR"] = folder.name
+    config.add_cleanup(folder.cleanup)
+    config.add_cleanup(lambda: os.environ.pop("CNPC_CACHE_DIR", None))
+
+
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
+    """``-n auto``: a worker a core, at most four (each holds a gigabyte or more of compiled programs)."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return max(1, min(4, cores))
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _identifier_cache():
+    """The run's cache folder (`pytest_configure`) for XLA's programs and cnpc's exported loops too."""
     from cnpc._jax import use_compilation_cache
 
-    if "CNPC_CACHE_DIR" in os.environ:
-        use_compilation_cache()
-        yield
-        return
-    with tempfile.TemporaryDirectory(prefix="cnpc-cache-") as folder:
-        os.environ["CNPC_CACHE_DIR"] = folder
-        use_compilation_cache()  # XLA's programs and cnpc's exported loops in the session's folder too
-        try:
-            yield
-        finally:
-            del os.environ["CNPC_CACHE_DIR"]
+    use_compilation_cache()
+    return os.environ["CNPC_CACHE_DIR"]
 
 
 @pytest.fixture(scope="session")

@@ -287,3 +287,37 @@ def test_two_processes_agree_on_everything_but_the_timing_blocks(tmp_path):
         assert a == b
     for name in ("run-{}/trajectory.csv", "run-{}/scenario.toml", "id-{}/scenario.toml"):
         assert (tmp_path / name.format("a")).read_bytes() == (tmp_path / name.format("b")).read_bytes()
+
+
+def test_a_cached_file_missed_by_two_processes_at_once_is_made_once(tmp_path):
+    """The second process waits on the first's lock (`cnpc.pending.made_once`) and then finds the file."""
+    from cnpc.pending import made_once
+
+    target, started = tmp_path / "cache" / "entry.npz", tmp_path / "started"
+    maker = (
+        "import sys, time, pathlib; from cnpc.pending import made_once\n"
+        "target, started = map(pathlib.Path, sys.argv[1:])\n"
+        "with made_once(target):\n"
+        "    started.touch(); time.sleep(1.0); target.write_text('made by the first')\n"
+    )
+    first = subprocess.Popen([sys.executable, "-c", maker, str(target), str(started)])
+    try:
+        deadline = time.monotonic() + 60
+        while not started.exists():
+            assert first.poll() is None and time.monotonic() < deadline, "the first process never took the lock"
+            time.sleep(0.02)
+        with made_once(target):  # waits for the first process to finish making it
+            assert target.read_text() == "made by the first"
+    finally:
+        assert first.wait(timeout=60) == 0
+
+
+def test_where_no_lock_can_be_made_the_block_runs_unlocked(tmp_path):
+    """A cache folder that cannot be made or written (here a file stands where it should be) is no error."""
+    from cnpc.pending import made_once
+
+    (tmp_path / "not-a-folder").write_text("a user's file")
+    ran = False
+    with made_once(tmp_path / "not-a-folder" / "entry.npz"):
+        ran = True
+    assert ran and (tmp_path / "not-a-folder").read_text() == "a user's file"

@@ -54,6 +54,33 @@ def write_whole(path: str | Path, write: Callable[[BinaryIO], None]) -> Path:
     return target
 
 
+@contextmanager
+def made_once(path: str | Path) -> Iterator[None]:
+    """Hold ``path``'s lock (the file ``PATH.lock``) while the block looks for the file and makes it.
+
+    Derived files (a trained identifier, a feedforward network, an exported program) are made on a miss
+    and cached; two processes that miss at once (a sweep's workers, a test run's workers) would make the
+    same file twice.  With the lock, the second waits for the first and then finds the file.  The lock is
+    the operating system's (``flock``), so a process that dies holding it releases it; where no lock can
+    be made (a read-only folder) the block runs unlocked.
+    """
+    from filelock import FileLock
+
+    target = Path(path)
+    lock = FileLock(f"{target}.lock")
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        lock.acquire()
+        locked = True
+    except OSError:
+        locked = False
+    try:
+        yield
+    finally:
+        if locked:
+            lock.release()
+
+
 def abandon() -> None:
     """Run every registered undo, the latest first; an undo that fails is passed over."""
     for key in sorted(_UNDO, reverse=True):

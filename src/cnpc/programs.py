@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from cnpc._jax import default_cache_dir, jax
-from cnpc.pending import write_whole
+from cnpc.pending import made_once, write_whole
 
 FOLDER = "programs"
 """Where the exported programs go, beside the identifiers (`cnpc._jax.default_cache_dir`)."""
@@ -123,14 +123,15 @@ def compiled(description: str, build: Callable[[], Any], args: tuple, folder: Pa
         return _LOADED[key]
     _register(args)
     path = (folder or default_cache_dir() / FOLDER) / f"{key}.jaxexport"
-    try:
-        program = export.deserialize(bytearray(path.read_bytes()))
-    except Exception:  # absent, damaged or from another format: derived data, built again
-        program = None
-    if program is None:
-        program = export.export(build())(*args)
-        _write(path, program.serialize())
-    executable = jax.jit(program.call).lower(*args).compile()
+    with made_once(path):  # another process compiling it: wait, then load its program and XLA's cache entry
+        try:
+            program = export.deserialize(bytearray(path.read_bytes()))
+        except Exception:  # absent, damaged or from another format: derived data, built again
+            program = None
+        if program is None:
+            program = export.export(build())(*args)
+            _write(path, program.serialize())
+        executable = jax.jit(program.call).lower(*args).compile()
     _LOADED[key] = executable
     while len(_LOADED) > MEMORY:
         _LOADED.popitem(last=False)

@@ -51,6 +51,7 @@ from cnpc.control.base import robot_frame_error, speed_estimate
 from cnpc.control.optimiser import levenberg_marquardt
 from cnpc.identify.model import save_npz
 from cnpc.nn.mlp import MlpParams, init_mlp, mlp
+from cnpc.pending import made_once
 from cnpc.robot import RobotParams, inverse_dynamics
 from cnpc.settings import Settings
 
@@ -440,27 +441,36 @@ def load_or_train_feedforward(folder: Path, key: str, train: Any) -> tuple[Feedf
     """The network cached under ``key`` in ``folder``, or ``train()``'s, then cached.
 
     A cache entry that cannot be read (an older format, a damaged file) is
-    trained again and replaced: it is derived data, recomputed in seconds.
+    trained again and replaced: it is derived data, recomputed in seconds.  A
+    process that misses while another trains the same network waits for it
+    (`cnpc.pending.made_once`).
     """
     path = folder / f"{key}.npz"
-    if path.is_file():
+    with made_once(path):
+        cached = _load(path)
+        if cached is not None:
+            return cached
+        ff, report = train()
+        arrays = {name: np.asarray(getattr(ff.params, name)) for name in MlpParams._fields}
+        arrays.update(in_mean=np.asarray(ff.in_mean), in_std=np.asarray(ff.in_std), report=np.array(json.dumps(report)))
         try:
-            with np.load(path, allow_pickle=False) as f:
-                arrays = {name: f[name] for name in (*MlpParams._fields, "in_mean", "in_std")}
-                report = json.loads(str(f["report"]))
-            if all(np.isfinite(a).all() for a in arrays.values()):  # NumPy: eager jnp checks compile kernels
-                params = MlpParams(*(on_device(arrays[name]) for name in MlpParams._fields))
-                return Feedforward(params, on_device(arrays["in_mean"]), on_device(arrays["in_std"])), {
-                    **report,
-                    "cached": True,
-                }
-        except Exception:
-            pass
-    ff, report = train()
-    arrays = {name: np.asarray(getattr(ff.params, name)) for name in MlpParams._fields}
-    arrays.update(in_mean=np.asarray(ff.in_mean), in_std=np.asarray(ff.in_std), report=np.array(json.dumps(report)))
-    try:
-        save_npz(path, **arrays)
-    except OSError:
-        pass  # a cache that cannot be written costs only the next run's training
+            save_npz(path, **arrays)
+        except OSError:
+            pass  # a cache that cannot be written costs only the next run's training
     return ff, report
+
+
+def _load(path: Path) -> tuple[Feedforward, dict[str, Any]] | None:
+    """The network cached in ``path`` and its report, or None where it is absent or cannot be read."""
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            arrays = {name: f[name] for name in (*MlpParams._fields, "in_mean", "in_std")}
+            report = json.loads(str(f["report"]))
+    except Exception:
+        return None
+    if not all(np.isfinite(a).all() for a in arrays.values()):  # NumPy: eager jnp checks compile kernels
+        return None
+    params = MlpParams(*(on_device(arrays[name]) for name in MlpParams._fields))
+    return Feedforward(params, on_device(arrays["in_mean"]), on_device(arrays["in_std"])), {**report, "cached": True}

@@ -12,6 +12,7 @@ from cnpc.identify.model import FILE_VERSION, Identifier
 from cnpc.identify.series import Progress
 from cnpc.identify.settings import IdentifierSettings
 from cnpc.identify.training import train
+from cnpc.pending import made_once
 from cnpc.robot import Plant
 
 CODE = ("identify", "nn", "robot.py", "_jax.py")
@@ -48,11 +49,13 @@ def load_or_train(
 ) -> Identifier:
     """The cached identifier for these settings, training (and caching) it on a miss.
 
-    A corrupt cache entry is an error naming the file, never silently retrained over.
+    A corrupt cache entry is an error naming the file, never silently retrained over.  A process that
+    misses while another trains the same identifier waits for it (`cnpc.pending.made_once`).
     """
     path = cache_path(plant, settings, seed, cache_dir)
-    if path.exists():
-        return Identifier.load(path, plant.robot, plant.sample_time)
-    ident, _, _ = train(plant, settings, seed, progress)
-    ident.save(path)
+    with made_once(path):
+        if path.exists():
+            return Identifier.load(path, plant.robot, plant.sample_time)
+        ident, _, _ = train(plant, settings, seed, progress)
+        ident.save(path)
     return ident
