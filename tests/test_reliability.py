@@ -298,7 +298,7 @@ def test_a_cached_file_missed_by_two_processes_at_once_is_made_once(tmp_path):
         "import sys, time, pathlib; from cnpc.pending import made_once\n"
         "target, started = map(pathlib.Path, sys.argv[1:])\n"
         "with made_once(target):\n"
-        "    started.touch(); time.sleep(1.0); target.write_text('made by the first')\n"
+        "    started.touch(); time.sleep(1.0); target.parent.mkdir(); target.write_text('made by the first')\n"
     )
     first = subprocess.Popen([sys.executable, "-c", maker, str(target), str(started)])
     try:
@@ -312,12 +312,19 @@ def test_a_cached_file_missed_by_two_processes_at_once_is_made_once(tmp_path):
         assert first.wait(timeout=60) == 0
 
 
-def test_where_no_lock_can_be_made_the_block_runs_unlocked(tmp_path):
-    """A cache folder that cannot be made or written (here a file stands where it should be) is no error."""
-    from cnpc.pending import made_once
+def test_the_locks_stay_out_of_the_cache_folders_and_where_none_can_be_made_the_block_runs_unlocked(
+    tmp_path, monkeypatch
+):
+    from cnpc import pending
 
-    (tmp_path / "not-a-folder").write_text("a user's file")
+    target = tmp_path / "cache" / "entry.npz"
+    with pending.made_once(target):
+        target.parent.mkdir()
+        target.write_text("made")
+    assert pending.lock_path(target).is_file() and [p.name for p in target.parent.iterdir()] == ["entry.npz"]
+    (tmp_path / "not-a-folder").write_text("a user's file")  # where the locks would go: no lock, no error
+    monkeypatch.setattr(pending, "lock_path", lambda path: tmp_path / "not-a-folder" / "x.lock")
     ran = False
-    with made_once(tmp_path / "not-a-folder" / "entry.npz"):
+    with pending.made_once(target):
         ran = True
     assert ran and (tmp_path / "not-a-folder").read_text() == "a user's file"

@@ -13,8 +13,10 @@ JAX's imports) aborted the interpreter (status −6) instead of cleaning up.
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import os
+import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager, suppress
 from pathlib import Path
@@ -56,20 +58,20 @@ def write_whole(path: str | Path, write: Callable[[BinaryIO], None]) -> Path:
 
 @contextmanager
 def made_once(path: str | Path) -> Iterator[None]:
-    """Hold ``path``'s lock (the file ``PATH.lock``) while the block looks for the file and makes it.
+    """Hold ``path``'s lock while the block looks for the file and makes it.
 
     Derived files (a trained identifier, a feedforward network, an exported program) are made on a miss
     and cached; two processes that miss at once (a sweep's workers, a test run's workers) would make the
     same file twice.  With the lock, the second waits for the first and then finds the file.  The lock is
-    the operating system's (``flock``), so a process that dies holding it releases it; where no lock can
-    be made (a read-only folder) the block runs unlocked.
+    the operating system's (``flock``) on a file of the user's temporary folder named by the target's
+    absolute path (`lock_path`), so the cache folders hold only their entries, and a process that dies
+    holding it releases it.  Where no lock can be made the block runs unlocked.
     """
     from filelock import FileLock
 
-    target = Path(path)
-    lock = FileLock(f"{target}.lock")
+    lock = FileLock(lock_path(path))
     try:
-        target.parent.mkdir(parents=True, exist_ok=True)
+        Path(lock.lock_file).parent.mkdir(mode=0o700, exist_ok=True)
         lock.acquire()
         locked = True
     except OSError:
@@ -79,6 +81,13 @@ def made_once(path: str | Path) -> Iterator[None]:
     finally:
         if locked:
             lock.release()
+
+
+def lock_path(path: str | Path) -> Path:
+    """The lock file of `made_once` for ``path``: ``TMP/cnpc-locks-UID/DIGEST.lock``."""
+    digest = hashlib.sha256(str(Path(path).absolute()).encode()).hexdigest()[:32]
+    user = os.getuid() if hasattr(os, "getuid") else "user"
+    return Path(tempfile.gettempdir()) / f"cnpc-locks-{user}" / f"{digest}.lock"
 
 
 def abandon() -> None:
