@@ -119,6 +119,7 @@ def test_the_feedforward_training_runs_exported_programs_and_gives_the_plain_jit
         return [np.asarray(leaf) for leaf in jax.tree.leaves(ff)], report
 
     monkeypatch.setattr(programs, "default_cache_dir", lambda: tmp_path)
+    programs.forget()  # another test of this process may have loaded the same programs from its own folder
     first = train()
     entries = sorted((tmp_path / programs.FOLDER).iterdir())
     assert len(entries) == 5  # the initial weights, and each stage's LM chunk and cost
