@@ -128,7 +128,7 @@ def _normal_equations(stage, form, ts, window, model, flat, shapes, data, weight
     indices = (jnp.arange(data[0].shape[0]) if stage == "series" else starts)[::stride]
     r = jax.vmap(lambda i: rows(flat, i))(indices).reshape(-1)
     jac = jax.vmap(lambda i: jax.jacrev(rows)(flat, i))(indices).reshape(r.size, -1)
-    return jac.T @ jac, jac.T @ r
+    return jac.T @ jac, r @ jac  # not jac.T @ r, which XLA CPU ran twice as slowly (docs/thesis.md, D18a)
 
 
 @jax.jit
