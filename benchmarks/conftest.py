@@ -11,7 +11,7 @@ use_float64()  # the benchmarks call cnpc's internals directly (`cnpc._jax`)
 
 
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
-    """No workers (the ``-n auto`` of pyproject.toml is the test suite's): a benchmark times one process alone."""
+    """``-n auto`` starts no workers here (the option is the test suite's): a benchmark times one process alone."""
     return 0
 
 

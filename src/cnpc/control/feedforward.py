@@ -464,13 +464,14 @@ def _load(path: Path) -> tuple[Feedforward, dict[str, Any]] | None:
     """The network cached in ``path`` and its report, or None where it is absent or cannot be read."""
     if not path.is_file():
         return None
-    try:
+    try:  # a damaged entry of any kind (unreadable, arrays of another dtype, a report that is not JSON): None
         with np.load(path, allow_pickle=False) as f:
             arrays = {name: f[name] for name in (*MlpParams._fields, "in_mean", "in_std")}
             report = json.loads(str(f["report"]))
+        if not all(np.isfinite(a).all() for a in arrays.values()):  # NumPy: eager jnp checks compile kernels
+            return None
+        params = MlpParams(*(on_device(arrays[name]) for name in MlpParams._fields))
+        ff = Feedforward(params, on_device(arrays["in_mean"]), on_device(arrays["in_std"]))
+        return ff, {**report, "cached": True}
     except Exception:
         return None
-    if not all(np.isfinite(a).all() for a in arrays.values()):  # NumPy: eager jnp checks compile kernels
-        return None
-    params = MlpParams(*(on_device(arrays[name]) for name in MlpParams._fields))
-    return Feedforward(params, on_device(arrays["in_mean"]), on_device(arrays["in_std"])), {**report, "cached": True}
