@@ -12,12 +12,16 @@ status 2 and no traceback.
 from __future__ import annotations
 
 import argparse
+import atexit
+import importlib
 import multiprocessing
 import multiprocessing.util
 import os
 import signal
 import sys
+import threading
 import warnings
+from contextlib import suppress
 from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING, Any
@@ -296,11 +300,22 @@ def _reproduce(args: argparse.Namespace, console: Console) -> None:
     console.print(f"{len(rows)} runs, {failed} failed; results in {args.out}/reproduce.md, reproduce.json and figures")
 
 
+def _prefetch(module: str) -> None:
+    """Import ``module`` in a daemon thread, for the main thread to find it imported when it gets there.
+
+    ``cnpc run`` draws its figures after the run, and the run waits mostly on XLA (loading the compiled
+    loop and running it), which releases the interpreter: matplotlib's import (0.3–0.4 s) overlaps it
+    there instead of following it.  A failed import here is the main thread's to report, importing again.
+    """
+    threading.Thread(target=importlib.import_module, args=(module,), daemon=True, name=f"import {module}").start()
+
+
 def _run(args: argparse.Namespace, console: Console) -> None:
     from cnpc.pipeline import run
     from cnpc.tables import print_metrics, progress_bar
 
     scenario, out = _scenario_and_target(args)
+    _prefetch("cnpc.plots")  # after JAX's imports and the scenario's: the two threads import apart
     samples = scenario.reference().samples
     with progress_bar(console) as progress:
         task = progress.add_task(f"{scenario.name}: simulating", total=samples)
@@ -420,8 +435,19 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def entry() -> None:
-    """The ``cnpc`` console script and ``python -m cnpc``: `main`, then exit with its status."""
-    sys.exit(main())
+    """The ``cnpc`` console script and ``python -m cnpc``: `main`, then exit with its status.
+
+    It leaves by ``os._exit`` once the output is flushed and the ``atexit`` functions have run (the process
+    pools' and Ray's among them): the interpreter's own finalisation, tearing down JAX's client and
+    every module, took 0.4–0.6 s of a 2.5 s ``cnpc run`` and does nothing a finished command needs; every
+    file a command writes is closed and in place before `main` returns (docs/architecture.md, *Start-up*).
+    """
+    status = main()
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        with suppress(Exception):  # a closed or broken pipe: nothing more can be said there
+            stream.flush()
+    os._exit(status)
 
 
 if __name__ == "__main__":

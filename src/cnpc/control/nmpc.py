@@ -31,9 +31,8 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from types import SimpleNamespace
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
-import casadi as ca
 import numpy as np
 from pydantic import Field
 
@@ -42,8 +41,19 @@ from cnpc.robot import Disturbance, RobotParams, rk4_substep, state_derivative
 from cnpc.settings import Settings
 from cnpc.trajectory import Reference
 
+if TYPE_CHECKING:
+    import casadi as ca
+
 Weight = Annotated[float, Field(ge=0, le=1e6)]
-_CASADI = SimpleNamespace(cos=ca.cos, sin=ca.sin, stack=lambda items: ca.vertcat(*items))
+
+
+def _casadi() -> Any:
+    """CasADi, imported where the NMPC peer builds its problem: at the module's import it cost every command 74 ms."""
+    import casadi
+
+    return casadi
+
+
 NX, NU = 5, 2
 
 
@@ -90,11 +100,13 @@ def model_step(robot: RobotParams, disturbance: Disturbance, sample_time: float,
     the same arithmetic as the plant's (`cnpc.robot.make_step`) without the
     wheel-speed projection.
     """
+    ca = _casadi()
     x, u, t = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("t")
     h = sample_time / substeps
+    xp = SimpleNamespace(cos=ca.cos, sin=ca.sin, stack=lambda items: ca.vertcat(*items))
 
     def derivative(s: Any, tau: Any, ti: Any) -> Any:
-        return state_derivative(s, tau, ti, robot, disturbance, _CASADI)
+        return state_derivative(s, tau, ti, robot, disturbance, xp)
 
     state = x
     for i in range(substeps):
@@ -153,6 +165,7 @@ class NmpcController:
     def _build(self, disturbance: Disturbance) -> tuple:
         s, robot, n = self.settings, self.robot, self.settings.horizon
         step = model_step(robot, disturbance, self.sample_time, s.substeps)
+        ca = _casadi()
         X = ca.SX.sym("X", NX, n + 1)
         U = ca.SX.sym("U", NU, n)
         x0 = ca.SX.sym("x0", NX)
