@@ -162,7 +162,7 @@ def test_cli_run_end_to_end(benchmark, tmp_path):
 
     The warm-up round trains and caches the identifier if this machine has
     none, and fills JAX's compilation cache; the timed rounds are what every
-    later run costs (target ≤ 5 s).
+    later run costs (goal ≤ 2 s; `benchmarks/cli_run.py` times it against an older checkout).
     """
 
     def cli():
