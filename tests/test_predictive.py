@@ -140,16 +140,16 @@ def _lm_written_out(residual, p, lower, upper, iterations, lam=1e-2):
     return p, cost, kept
 
 
-def test_levenberg_marquardt_reusing_the_jacobian_after_a_rejected_step_takes_the_same_steps():
+def test_levenberg_marquardt_takes_the_same_steps_whichever_way_it_computes_its_jacobians():
     def residual(p):
         return jnp.array([10 * (p[1] - p[0] ** 2), 1 - p[0], 0.3 * jnp.sin(3 * p[0] * p[1])])
 
     lower, upper = np.array([-2.0, -2.0]), np.array([0.8, 2.0])
-    for start, reuse in itertools.product(([-1.2, 1.0], [1.5, -1.0], [0.3, 1.9]), (True, False)):
-        # reuse_jacobian=False: the vmapped step's form (`Config.vectorised`), a Jacobian at every step
-        sol = levenberg_marquardt(
-            residual, jnp.array(start), jnp.array(lower), jnp.array(upper), 12, reuse_jacobian=reuse
-        )
+    # Reused after a rejected step (the default), computed at every step, or with each trial point (the
+    # predictive step's form): the steps of the written-out loop, which computes J at every step.
+    modes = ({"reuse_jacobian": True}, {"reuse_jacobian": False}, {"trial_jacobian": True})
+    for start, mode in itertools.product(([-1.2, 1.0], [1.5, -1.0], [0.3, 1.9]), modes):
+        sol = levenberg_marquardt(residual, jnp.array(start), jnp.array(lower), jnp.array(upper), 12, **mode)
         p, cost, kept = _lm_written_out(residual, start, lower, upper, 12)
         assert 0 < int(sol.accepted) < 12  # some steps are rejected, so the reuse is exercised
         assert int(sol.accepted) == kept

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import replace
 from functools import partial
 from typing import Any, Literal
 
@@ -446,9 +445,12 @@ class PredictiveController:
 
     @float64
     def compiled(self, state: dict[str, Any], vectorised: bool = False) -> Compiled:
-        """The step as a pure function of ``((values, track), state, pose, k)``, for the compiled loop
-        (``vectorised``: under vmap, `predictive.Config.vectorised`)."""
-        cfg = replace(state["cfg"], vectorised=vectorised)
+        """The step as a pure function of ``((values, track), state, pose, k)``, for the compiled loop.
+
+        One form serves under vmap too (``vectorised`` changes nothing): its solver has no conditional,
+        each trial point bringing its own Jacobian (`cnpc.control.optimiser.levenberg_marquardt`).
+        """
+        cfg = state["cfg"]
         return Compiled(
             predictive.step_function(cfg.shape()), (cfg.values(), state["track"]), state["state"],
             partial(self.flatten, cfg), restart,

@@ -26,6 +26,7 @@ one-step blocks (`cnpc.control.predictive` builds the residual so).
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import partial
 from typing import Any, NamedTuple
 
 from cnpc._jax import jax, jnp
@@ -69,6 +70,7 @@ def levenberg_marquardt(
     *,
     has_aux: bool = False,
     reuse_jacobian: bool = True,
+    trial_jacobian: bool = False,
 ) -> Solution:
     """Projected, monotone Levenberg–Marquardt on ``½‖residual(p)‖²`` from ``p0``.
 
@@ -89,6 +91,12 @@ def levenberg_marquardt(
         Compute ∂r/∂p again only after a kept step (a rejected one leaves p, and the Jacobian, where they
         were).  Under ``vmap`` a conditional runs both its branches, so there it costs a Jacobian more a
         solve than computing it at the start of every step, which False does.
+    trial_jacobian : bool
+        Evaluate each trial point with its Jacobian (one forward-mode pass gives r and ∂r/∂p), so a kept
+        step brings the next step's Jacobian with it and the residual is never computed twice at one
+        point; a rejected step costs a Jacobian instead of a residual.  It pays where most steps are kept
+        and a Jacobian costs a few residuals (the predictive step: a few decision variables); it replaces
+        ``reuse_jacobian``, and needs no conditional, so it suits ``vmap`` too.
 
     Examples
     --------
@@ -99,7 +107,7 @@ def levenberg_marquardt(
     fun = _with_aux(residual, has_aux)
     jac = _with_jacobian(fun)
     p0 = jnp.clip(p0, lower, upper)
-    if reuse_jacobian:
+    if reuse_jacobian or trial_jacobian:
         J0, (r0, aux0) = jac(p0)
     else:  # each step computes its own
         r0, aux0 = fun(p0)
@@ -114,21 +122,26 @@ def levenberg_marquardt(
         p, J, r, aux, stale, cost, lam, accepted = carry
         # A rejected step leaves p where it was, and ∂r/∂p with it: the Jacobian is computed again only
         # after a step was kept (a conditional runs one branch; under vmap both: see ``reuse_jacobian``).
-        J, r = jax.lax.cond(stale, jac_r, lambda _: (J, r), p) if reuse_jacobian else jac_r(p)
+        if not trial_jacobian:
+            J, r = jax.lax.cond(stale, jac_r, lambda _: (J, r), p) if reuse_jacobian else jac_r(p)
         g, H = J.T @ r, J.T @ J
         delta = jnp.linalg.solve(H + lam * (jnp.diag(jnp.diag(H)) + EPSILON * jnp.eye(p.shape[0])), -g)
         trial = jnp.clip(p + delta, lower, upper)
-        rt, aux_t = fun(trial)
+        if trial_jacobian:
+            Jt, (rt, aux_t) = jac(trial)
+        else:
+            (rt, aux_t), Jt = fun(trial), J
         ct = 0.5 * rt @ rt
         ok = ct < cost
+        keep = partial(jnp.where, ok)
         return (
-            jnp.where(ok, trial, p),
-            J,
-            r,
-            jax.tree.map(lambda a, b: jnp.where(ok, a, b), aux_t, aux),
+            keep(trial, p),
+            keep(Jt, J) if trial_jacobian else J,
+            keep(rt, r) if trial_jacobian else r,
+            jax.tree.map(keep, aux_t, aux),
             ok,
-            jnp.where(ok, ct, cost),
-            jnp.where(ok, lam / 3.0, lam * 10.0),
+            keep(ct, cost),
+            keep(lam / 3.0, lam * 10.0),
             accepted + ok.astype(jnp.int32),
         )
 

@@ -155,7 +155,6 @@ class Config:
     terminal_weight: float = 0.0  # W_T of the terminal cost (the Lyapunov function 5.217 at the horizon's end)
     terminal_ky: float = 25.0  # the k_y of that function (1/m²)
     ff_leak: float = 0.0  # σ of the feedforward network's on-line leakage towards its off-line weights
-    vectorised: bool = False  # the step runs under vmap (`cnpc.batch`): LM's Jacobian every step, unconditional
 
     def values(self) -> Values:
         """The numbers of this configuration that the compiled step takes as an argument (`Values`)."""
@@ -380,7 +379,7 @@ def step(
     # The predicted poses and torques come back with the solution (the solver's aux): no rollout after it.
     if cfg.optimiser == "lm":
         sol = levenberg_marquardt(
-            prob.rollout, p0, prob.lower, prob.upper, cfg.iterations, has_aux=True, reuse_jacobian=not cfg.vectorised
+            prob.rollout, p0, prob.lower, prob.upper, cfg.iterations, has_aux=True, trial_jacobian=True
         )
     else:
         sol = gradient_steps(prob.rollout, p0, prob.lower, prob.upper, cfg.iterations, num.rate, has_aux=True)
