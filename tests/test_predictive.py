@@ -147,9 +147,8 @@ def test_levenberg_marquardt_takes_the_same_steps_whichever_way_it_computes_its_
     lower, upper = np.array([-2.0, -2.0]), np.array([0.8, 2.0])
     # Reused after a rejected step (the default), computed at every step, or with each trial point (the
     # predictive step's form): the steps of the written-out loop, which computes J at every step.
-    modes = ({"reuse_jacobian": True}, {"reuse_jacobian": False}, {"trial_jacobian": True})
-    for start, mode in itertools.product(([-1.2, 1.0], [1.5, -1.0], [0.3, 1.9]), modes):
-        sol = levenberg_marquardt(residual, jnp.array(start), jnp.array(lower), jnp.array(upper), 12, **mode)
+    for start, mode in itertools.product(([-1.2, 1.0], [1.5, -1.0], [0.3, 1.9]), ("reuse", "every", "trial")):
+        sol = levenberg_marquardt(residual, jnp.array(start), jnp.array(lower), jnp.array(upper), 12, jacobian=mode)
         p, cost, kept = _lm_written_out(residual, start, lower, upper, 12)
         assert 0 < int(sol.accepted) < 12  # some steps are rejected, so the reuse is exercised
         assert int(sol.accepted) == kept

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from functools import partial
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 from cnpc._jax import jax, jnp
 
@@ -69,8 +69,7 @@ def levenberg_marquardt(
     damping: float | jnp.ndarray = 1e-2,
     *,
     has_aux: bool = False,
-    reuse_jacobian: bool = True,
-    trial_jacobian: bool = False,
+    jacobian: Literal["reuse", "every", "trial"] = "reuse",
 ) -> Solution:
     """Projected, monotone Levenberg–Marquardt on ``½‖residual(p)‖²`` from ``p0``.
 
@@ -81,22 +80,22 @@ def levenberg_marquardt(
     p0, lower, upper : array, shape (n,)
         Warm start and box (``p0`` is projected first).
     iterations : int
-        Steps tried (each costs one trial residual, and one Jacobian after a kept step).
+        Steps tried.
     damping : float
         The initial λ.
     has_aux : bool
         ``residual`` returns ``(r, aux)``; ``Solution.aux`` is the aux at the solution, so the caller
         need not evaluate the residual there again.
-    reuse_jacobian : bool
-        Compute ∂r/∂p again only after a kept step (a rejected one leaves p, and the Jacobian, where they
-        were).  Under ``vmap`` a conditional runs both its branches, so there it costs a Jacobian more a
-        solve than computing it at the start of every step, which False does.
-    trial_jacobian : bool
-        Evaluate each trial point with its Jacobian (one forward-mode pass gives r and ∂r/∂p), so a kept
-        step brings the next step's Jacobian with it and the residual is never computed twice at one
-        point; a rejected step costs a Jacobian instead of a residual.  It pays where most steps are kept
-        and a Jacobian costs a few residuals (the predictive step: a few decision variables); it replaces
-        ``reuse_jacobian``, and needs no conditional, so it suits ``vmap`` too.
+    jacobian : {"reuse", "every", "trial"}
+        When ∂r/∂p is computed; every form takes the same steps.  ``"reuse"``: again only after a kept
+        step (a rejected one leaves p, and the Jacobian, where they were), a trial residual a step and a
+        Jacobian after each kept one.  Under ``vmap`` that conditional runs both its branches, so there it
+        costs a Jacobian more a solve than ``"every"``, which computes it at the start of every step.
+        ``"trial"``: each trial point is evaluated with its Jacobian (one forward-mode pass gives r and
+        ∂r/∂p), so a kept step brings the next step's Jacobian with it and no residual is computed twice
+        at one point; a rejected step costs a Jacobian instead of a residual, and there is no
+        conditional.  It pays where most steps are kept and a Jacobian costs a few residuals (the
+        predictive step: a few decision variables).
 
     Examples
     --------
@@ -104,10 +103,12 @@ def levenberg_marquardt(
     >>> [round(float(v), 6) for v in sol.p]
     [2.0, 2.0]
     """
+    if jacobian not in ("reuse", "every", "trial"):
+        raise ValueError(f"jacobian must be 'reuse', 'every' or 'trial', got {jacobian!r}")
     fun = _with_aux(residual, has_aux)
     jac = _with_jacobian(fun)
     p0 = jnp.clip(p0, lower, upper)
-    if reuse_jacobian or trial_jacobian:
+    if jacobian != "every":
         J0, (r0, aux0) = jac(p0)
     else:  # each step computes its own
         r0, aux0 = fun(p0)
@@ -120,24 +121,28 @@ def levenberg_marquardt(
 
     def body(_, carry):
         p, J, r, aux, stale, cost, lam, accepted = carry
-        # A rejected step leaves p where it was, and ∂r/∂p with it: the Jacobian is computed again only
-        # after a step was kept (a conditional runs one branch; under vmap both: see ``reuse_jacobian``).
-        if not trial_jacobian:
-            J, r = jax.lax.cond(stale, jac_r, lambda _: (J, r), p) if reuse_jacobian else jac_r(p)
+        # A rejected step leaves p where it was, and ∂r/∂p with it: "reuse" computes the Jacobian again
+        # only after a step was kept (a conditional runs one branch; under vmap both: see ``jacobian``).
+        if jacobian == "reuse":
+            J, r = jax.lax.cond(stale, jac_r, lambda _: (J, r), p)
+        elif jacobian == "every":
+            J, r = jac_r(p)
         g, H = J.T @ r, J.T @ J
         delta = jnp.linalg.solve(H + lam * (jnp.diag(jnp.diag(H)) + EPSILON * jnp.eye(p.shape[0])), -g)
         trial = jnp.clip(p + delta, lower, upper)
-        if trial_jacobian:
+        if jacobian == "trial":
             Jt, (rt, aux_t) = jac(trial)
         else:
-            (rt, aux_t), Jt = fun(trial), J
+            rt, aux_t = fun(trial)
         ct = 0.5 * rt @ rt
         ok = ct < cost
         keep = partial(jnp.where, ok)
+        if jacobian == "trial":  # a kept trial brings its Jacobian and residual to the next step
+            J, r = keep(Jt, J), keep(rt, r)
         return (
             keep(trial, p),
-            keep(Jt, J) if trial_jacobian else J,
-            keep(rt, r) if trial_jacobian else r,
+            J,
+            r,
             jax.tree.map(keep, aux_t, aux),
             ok,
             keep(ct, cost),
@@ -145,7 +150,7 @@ def levenberg_marquardt(
             accepted + ok.astype(jnp.int32),
         )
 
-    start = (p0, J0, r0, aux0, jnp.asarray(not reuse_jacobian), c0, jnp.asarray(damping), jnp.asarray(0))
+    start = (p0, J0, r0, aux0, jnp.asarray(jacobian == "every"), c0, jnp.asarray(damping), jnp.asarray(0))
     p, _, _, aux, _, cost, lam, accepted = jax.lax.fori_loop(0, iterations, body, start)
     return Solution(p, cost, c0, accepted, lam, aux)
 

@@ -379,7 +379,7 @@ def step(
     # The predicted poses and torques come back with the solution (the solver's aux): no rollout after it.
     if cfg.optimiser == "lm":
         sol = levenberg_marquardt(
-            prob.rollout, p0, prob.lower, prob.upper, cfg.iterations, has_aux=True, trial_jacobian=True
+            prob.rollout, p0, prob.lower, prob.upper, cfg.iterations, has_aux=True, jacobian="trial"
         )
     else:
         sol = gradient_steps(prob.rollout, p0, prob.lower, prob.upper, cfg.iterations, num.rate, has_aux=True)
