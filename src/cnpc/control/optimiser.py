@@ -103,8 +103,6 @@ def levenberg_marquardt(
     >>> [round(float(v), 6) for v in sol.p]
     [2.0, 2.0]
     """
-    if jacobian not in ("reuse", "every", "trial"):
-        raise ValueError(f"jacobian must be 'reuse', 'every' or 'trial', got {jacobian!r}")
     fun = _with_aux(residual, has_aux)
     jac = _with_jacobian(fun)
     p0 = jnp.clip(p0, lower, upper)
