@@ -381,9 +381,15 @@ def test_the_thesis_cost_is_5_37_with_the_cases_q(identifier, reference):
 
 
 def test_the_thesis_rule_takes_one_step_a_sample_unless_told():
-    assert adaptive.NeuralSettings(optimiser="thesis").steps == 1  # (5.65-5.66)
-    assert adaptive.NeuralSettings().steps == 8
-    assert adaptive.NeuralSettings(optimiser="thesis", iterations=4).steps == 4
+    free, limited = ROBOT, ROBOT.model_copy(update={"limit_wheel_speed": True})
+    assert adaptive.NeuralSettings(optimiser="thesis").steps(free) == 1  # (5.65-5.66)
+    assert adaptive.NeuralSettings(optimiser="thesis", iterations=4).steps(free) == 4
+    # LM: the neural torque problem takes five steps from lambda0 = 1e-4 on a free robot (docs D23a), else 8 from 1e-2
+    neural, pid = adaptive.NeuralSettings(), adaptive.PidSettings()
+    assert (neural.steps(free), neural.initial_damping(free)) == (5, 1e-4)
+    assert (neural.steps(limited), neural.initial_damping(limited)) == (8, 1e-2)
+    assert (pid.steps(free), pid.initial_damping(free)) == (8, 1e-2)
+    assert adaptive.NeuralSettings(iterations=3, damping=0.5).initial_damping(free) == 0.5
 
 
 @pytest.mark.parametrize(

@@ -21,7 +21,7 @@ def test_every_table_runs_both_set_ups_and_the_faithful_one_is_the_thesis():
         scenario = load_scenario(job["scenario"])  # every run is a valid scenario
         c = scenario.controller
         if job["setup"] == "faithful":
-            assert (c.cost, c.optimiser, c.gradient, c.steps) == ("thesis", "thesis", "thesis", 1)
+            assert (c.cost, c.optimiser, c.gradient, c.steps(scenario.robot)) == ("thesis", "thesis", "thesis", 1)
             assert c.feedforward.online == "thesis"
             if c.kind == "pid":
                 assert (c.mixing, c.tuning) == ("thesis", "per-step")

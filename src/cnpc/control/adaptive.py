@@ -70,10 +70,11 @@ class PredictiveSettings(Settings):
         J in scaled units (default; docs/thesis.md, *Scaled cost*) or (5.37) as written.
     gradient : {"exact", "thesis"}
         Autodiff through the whole rollout, or the thesis's one-step blocks (5.71–5.86).
-    iterations : int, optional
-        Optimiser iterations a sample (1 to 100).  Default 8 for ``"lm"`` and
-        1 for ``"thesis"``: (5.65–5.66) and their siblings take one gradient
-        step a sample.
+    iterations, damping : int, float, optional
+        Optimiser iterations a sample (1 to 100) and λ₀, the LM damping each
+        solve starts from.  Default 8 from 10⁻² for ``"lm"``, and 5 from 10⁻⁴
+        for ``neural`` without a wheel-speed limit (docs/thesis.md, D23a); 1
+        for ``"thesis"``: (5.65–5.66) and their siblings take one step a sample.
     q, r : float, optional
         Weights of the pose and the feedback-torque terms.  Defaults: scaled
         cost Q = 1, R = 1; thesis cost the thesis's Q for the reference
@@ -120,6 +121,7 @@ class PredictiveSettings(Settings):
     r: float | None = Field(None, ge=0, le=1e6)
     speed_weight: float = Field(0.1, ge=0, le=1e6)
     rate: float = Field(0.1, ge=1e-9, le=1e3)
+    damping: float | None = Field(None, ge=1e-12, le=1e6)
     online_rate: float = Field(0.005, ge=0, le=1)
     envelope_weight: float | None = Field(None, ge=0, le=1e6)
     position_scale: float = Field(0.05, ge=1e-4, le=100)
@@ -153,12 +155,19 @@ class PredictiveSettings(Settings):
             return self.terminal_weight
         return 10.0 if self.scaled and self.wheel_limit(robot) is not None else 0.0
 
-    @property
-    def steps(self) -> int:
-        """The optimiser's iterations a sample in force (see ``iterations``)."""
+    def steps(self, robot: RobotParams) -> int:
+        """The optimiser's iterations a sample in force on ``robot`` (see ``iterations``)."""
         if self.iterations is not None:
             return self.iterations
-        return 8 if self.optimiser == "lm" else 1
+        return 1 if self.optimiser != "lm" else (5 if self._light(robot) else 8)
+
+    def initial_damping(self, robot: RobotParams) -> float:
+        """λ₀ in force on ``robot`` (see ``damping``)."""
+        return self.damping if self.damping is not None else (1e-4 if self._light(robot) else 1e-2)
+
+    def _light(self, robot: RobotParams) -> bool:
+        """Whether the light solve is the default: the free torque problem (``neural``, no limit)."""
+        return getattr(self, "kind", None) == "neural" and self.wheel_limit(robot) is None
 
     def weights(self, reference: str = "lemniscate") -> tuple[float, float]:
         """(Q, R) in force on a reference of kind ``reference`` (see ``q, r``)."""
@@ -360,7 +369,7 @@ class PredictiveController:
             scaled=s.scaled,
             exact=s.gradient == "exact",
             optimiser=s.optimiser,
-            iterations=s.steps,
+            iterations=s.steps(self.robot),
             rate=s.rate,
             online_rate=s.online_rate if s.predictor == "identifier" else 0.0,
             ff_online_rate=s.feedforward.online_rate,
@@ -376,6 +385,7 @@ class PredictiveController:
             limits=_limits(s, self.robot, self.sample_time),
             terminal_weight=s.terminal(self.robot),
             terminal_ky=InverseDynamicsSettings().ky,
+            damping=s.initial_damping(self.robot),
         )
 
     def feedforward_job(self, reference: Reference) -> tuple[str, Callable[[], tuple[ffw.Feedforward, dict]]]:

@@ -155,6 +155,7 @@ class Config:
     terminal_weight: float = 0.0  # W_T of the terminal cost (the Lyapunov function 5.217 at the horizon's end)
     terminal_ky: float = 25.0  # the k_y of that function (1/m²)
     ff_leak: float = 0.0  # σ of the feedforward network's on-line leakage towards its off-line weights
+    damping: float = 1e-2  # the Levenberg-Marquardt damping λ each sample starts from
 
     def values(self) -> Values:
         """The numbers of this configuration that the compiled step takes as an argument (`Values`)."""
@@ -198,6 +199,7 @@ class Values(NamedTuple):
     terminal_weight: Any
     terminal_ky: Any
     ff_leak: Any
+    damping: Any
 
 
 def _thesis_step(cfg: Config, pparams, s, qp, q, tp, tau):
@@ -379,7 +381,7 @@ def step(
     # The predicted poses and torques come back with the solution (the solver's aux): no rollout after it.
     if cfg.optimiser == "lm":
         sol = levenberg_marquardt(
-            prob.rollout, p0, prob.lower, prob.upper, cfg.iterations, has_aux=True, jacobian="trial"
+            prob.rollout, p0, prob.lower, prob.upper, cfg.iterations, num.damping, has_aux=True, jacobian="trial"
         )
     else:
         sol = gradient_steps(prob.rollout, p0, prob.lower, prob.upper, cfg.iterations, num.rate, has_aux=True)
