@@ -21,10 +21,8 @@ import numpy as np
 
 import cnpc
 from cnpc._jax import use_float64
-from cnpc.control.registry import build_controller, needs_identifier
-from cnpc.identify import load_or_train
 from cnpc.metrics import compute_metrics
-from cnpc.pipeline import build_plant, identifier_plant
+from cnpc.pipeline import build_plant, build_scenario_controller
 from cnpc.simulate import CHUNK, simulate
 
 use_float64()  # the script calls cnpc's internals directly (`cnpc._jax`)
@@ -33,12 +31,7 @@ use_float64()  # the script calls cnpc's internals directly (`cnpc._jax`)
 def prepared(case: str, overrides: list[str]) -> tuple:
     """The plant, controller, reference and initial pose of ``case`` under ``overrides``, compiled by a first run."""
     scenario = cnpc.load_scenario(f"examples/{case}.toml", overrides)
-    sim = scenario.simulation
-    ident = None
-    if needs_identifier(scenario.controller):
-        ident = load_or_train(identifier_plant(scenario), scenario.identifier, sim.seed)
-    ctrl = build_controller(scenario.controller, scenario.robot, sim.sample_time, sim.disturbance, ident)
-    run = (build_plant(scenario), ctrl, scenario.reference(), scenario.initial_pose)
+    run = (build_plant(scenario), build_scenario_controller(scenario), scenario.reference(), scenario.initial_pose)
     simulate(*run)
     return run
 
