@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from functools import partial
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import Field, field_validator
@@ -129,6 +129,7 @@ class PredictiveSettings(Settings):
     max_wheel_speed: float | None = Field(None, ge=1e-4, le=100)
     speed_margin: float = Field(0.95, gt=0.1, le=1)
     feedforward: ffw.FeedforwardSettings = Field(default_factory=ffw.FeedforwardSettings)
+    well_conditioned: ClassVar[bool] = False  # the methodology's free problem takes the light solve (D23a)
 
     @property
     def scaled(self) -> bool:
@@ -166,8 +167,8 @@ class PredictiveSettings(Settings):
         return self.damping if self.damping is not None else (1e-4 if self._light(robot) else 1e-2)
 
     def _light(self, robot: RobotParams) -> bool:
-        """Whether the light solve is the default: the free torque problem (``neural``, no limit)."""
-        return getattr(self, "kind", None) == "neural" and self.wheel_limit(robot) is None
+        """Whether the light solve is the default: a well-conditioned decision vector, no wheel-speed limit."""
+        return self.well_conditioned and self.wheel_limit(robot) is None
 
     def weights(self, reference: str = "lemniscate") -> tuple[float, float]:
         """(Q, R) in force on a reference of kind ``reference`` (see ``q, r``)."""
@@ -186,6 +187,7 @@ class NeuralSettings(PredictiveSettings):
     """Neural predictive feedback (§5.3.2.1): the feedback torque sequence is optimised."""
 
     kind: Literal["neural"] = "neural"
+    well_conditioned: ClassVar[bool] = True  # the torque sequence
 
 
 PID_LEAK = 0.003
