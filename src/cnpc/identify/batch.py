@@ -77,7 +77,7 @@ def _window_error(form: posture.Form, ts: float, window: int, model: posture.Pos
     q_prev, q, tau_prev, tau, q_next = data
     state = jax.tree.map(lambda a: a[s], states)
     taus = jax.lax.dynamic_slice_in_dim(tau, s, window)
-    pred = posture.rollout(form, ts, model, state, q_prev[s], q[s], tau_prev[s], taus)[0]
+    pred = posture.rollout(form, ts, model, state, q_prev[s], q[s], tau_prev[s], taus, posture.unrolled(window))[0]
     return pred - jax.lax.dynamic_slice_in_dim(q_next, s, window)
 
 

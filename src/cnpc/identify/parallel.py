@@ -69,30 +69,53 @@ def window_weights(speeds: np.ndarray, slow_speed: float | None) -> np.ndarray:
     return w / np.mean(w)
 
 
+def batched(starts: np.ndarray, batch: int) -> tuple[np.ndarray, np.ndarray]:
+    """``starts`` in rows of ``batch`` (the last row padded with start 0) and each entry's weight, 1 or 0 (pad).
+
+    >>> rows, mask = batched(np.arange(5), 2)
+    >>> rows.tolist(), mask.tolist()
+    ([[0, 1], [2, 3], [4, 0]], [[1.0, 1.0], [1.0, 1.0], [1.0, 0.0]])
+    """
+    rows = -(-starts.size // batch)
+    pad = rows * batch - starts.size
+    padded = np.concatenate([starts, np.zeros(pad, dtype=starts.dtype)])
+    mask = np.concatenate([np.ones(starts.size), np.zeros(pad)])
+    return padded.reshape(rows, batch), mask.reshape(rows, batch)
+
+
 @partial(jax.jit, static_argnums=(0, 1, 2))
 def window_epoch(
-    form: posture.Form, ts: float, window: int, model, velocity, data, states, starts, weights, rate, momentum
+    form: posture.Form, ts: float, window: int, model, velocity, data, states, starts, mask, weights, rate, momentum
 ) -> tuple:
-    """Parallel stage through free-run windows: one update per window, gradients through the window."""
+    """Parallel stage through free-run windows: one update per row of ``starts``, gradients through the windows.
+
+    ``starts`` is ``(updates, batch)`` (`batched`) and ``mask`` its weights (0 for padding): each update
+    steps along the sum of its row's window gradients, so a row of one window is Appendix D's
+    per-pattern update and a row of ``batch`` approximates ``batch`` of them at the same rate.
+    """
     q_prev, q, tau_prev, tau, q_next = data
 
-    def loss(params, s):
+    def loss(params, s, keep):
         m = model._replace(params=params)
         st = jax.tree.map(lambda a: a[s], states)
         taus = jax.lax.dynamic_slice_in_dim(tau, s, window)
-        pred = posture.rollout(form, ts, m, st, q_prev[s], q[s], tau_prev[s], taus)[0]
+        pred = posture.rollout(form, ts, m, st, q_prev[s], q[s], tau_prev[s], taus, posture.unrolled(window))[0]
         err = pred - jax.lax.dynamic_slice_in_dim(q_next, s, window)
         scaled = 0.5 * jnp.mean(jnp.sum((err / posture.pose_scale(m)) ** 2, axis=-1))
-        return weights[s] * scaled, jnp.sum(err**2, axis=-1)
+        return keep * weights[s] * scaled, keep * jnp.sum(err**2, axis=-1)
 
-    def body(carry, s):
+    def row_loss(params, row, keep):
+        losses, sq_err = jax.vmap(loss, in_axes=(None, 0, 0))(params, row, keep)
+        return jnp.sum(losses), sq_err
+
+    def body(carry, update):
         params, vel = carry
-        (_, sq_err), grads = jax.value_and_grad(loss, has_aux=True)(params, s)
+        (_, sq_err), grads = jax.value_and_grad(row_loss, has_aux=True)(params, *update)
         params, vel = sgd(params, vel, grads, rate, momentum)
         return (params, vel), sq_err
 
-    (params, velocity), errors = jax.lax.scan(body, (model.params, velocity), starts)
-    return params, velocity, jnp.mean(errors)
+    (params, velocity), errors = jax.lax.scan(body, (model.params, velocity), (starts, mask))
+    return params, velocity, jnp.sum(errors) / (jnp.sum(mask) * window)
 
 
 def train_parallel(
@@ -106,7 +129,8 @@ def train_parallel(
     form, data = settings.posture_form, patterns.device_arrays()
     curve: list[float] = []
     velocity = zeros_like(model.params)
-    starts = jnp.asarray(window_starts(patterns.count, settings.window))
+    rows, mask = (jnp.asarray(a) for a in batched(window_starts(patterns.count, settings.window),
+                                                   settings.parallel_batch))  # fmt: skip
     weights = jnp.asarray(window_weights(window_speeds(patterns, ts, settings.window), settings.slow_speed))
     epochs = settings.parallel_epochs if settings.parallel != "none" else 0
     # Backtracking: an epoch that more than triples the error is undone and the rate halved
@@ -121,7 +145,7 @@ def train_parallel(
         else:
             _, states = series_pass(form, ts, model, data)
             params, velocity, mse = window_epoch(form, ts, settings.window, model, velocity, data, states,
-                                                 starts, weights, rate, settings.momentum)  # fmt: skip
+                                                 rows, mask, weights, rate, settings.momentum)  # fmt: skip
         mse = float(mse)
         curve.append(mse)
         if not np.isfinite(mse) or mse > 3.0 * best_mse:

@@ -22,6 +22,13 @@ from cnpc.nn.elman import ElmanParams, zero_state
 
 Progress = Callable[[str, int, int, float], None]
 
+EPOCH_UNROLL = 4
+"""Patterns of a per-pattern epoch laid out per iteration of its compiled loop (see `posture.UNROLL`).
+
+Measured on the default set, an epoch took 17.7 / 13.1 / 17.4 ms (in another run 9.5 / 7.4 / 8.6) unrolled
+by 1 / 4 / 8: the update's gradient is larger than a forward step, so fewer fit in one iteration.
+"""
+
 
 def sgd(
     params: ElmanParams, velocity: ElmanParams, grads: ElmanParams, rate: float, momentum: float
@@ -46,7 +53,7 @@ def series_pass(form: posture.Form, ts: float, model: posture.PostureModel, data
         return new_state, (pred, state)
 
     nh = model.alpha.shape[0]
-    _, (preds, states) = jax.lax.scan(body, zero_state(nh), data)
+    _, (preds, states) = jax.lax.scan(body, zero_state(nh), data, unroll=posture.UNROLL)
     return preds, states
 
 
@@ -69,7 +76,8 @@ def series_epoch(form: posture.Form, ts: float, model, velocity, data, rate: flo
         return (params, vel, jax.lax.stop_gradient(new_state)), pred
 
     nh = model.alpha.shape[0]
-    (params, velocity, _), preds = jax.lax.scan(body, (model.params, velocity, zero_state(nh)), data)
+    init = (model.params, velocity, zero_state(nh))
+    (params, velocity, _), preds = jax.lax.scan(body, init, data, unroll=EPOCH_UNROLL)
     return params, velocity, pose_mse(preds, data[4])
 
 

@@ -83,6 +83,9 @@ class IdentifierSettings(Settings):
     parallel_learning_rate : float, optional
         Default: ``learning_rate / 25`` (0.002 for the body form): a window's
         gradient sums five steps' sensitivities.
+    parallel_batch : int
+        Windows per update of ``parallel = "windows"``, their gradients summed
+        (1: Appendix D's one update per pattern), at most 1000.
     slow_speed : float, optional
         v₀ of the parallel stage's window weights ``1/(1 + (v/v₀)²)``, m/s
         (0.6; None: unweighted), so that slow windows are not drowned by the
@@ -122,6 +125,7 @@ class IdentifierSettings(Settings):
     parallel_epochs: int = Field(500, ge=0, le=MAX_EPOCHS)
     parallel_mse: float = Field(0.0, ge=0)
     parallel_learning_rate: float | None = Field(None, ge=1e-9, le=10)
+    parallel_batch: int = Field(1, ge=1, le=1000)
     slow_speed: float | None = Field(0.6, ge=1e-3, le=100)
     window: int = Field(5, ge=1, le=MAX_WINDOW)
     train_samples: int = Field(6000, ge=10, le=MAX_SAMPLES)

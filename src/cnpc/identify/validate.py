@@ -35,7 +35,7 @@ def window_predictions(form: posture.Form, ts: float, window: int, model, data, 
     def one(s):
         st = jax.tree.map(lambda a: a[s], states)
         taus = jax.lax.dynamic_slice_in_dim(tau, s, window)
-        return posture.rollout(form, ts, model, st, q_prev[s], q[s], tau_prev[s], taus)[0]
+        return posture.rollout(form, ts, model, st, q_prev[s], q[s], tau_prev[s], taus, posture.unrolled(window))[0]
 
     return jax.vmap(one)(starts)
 

@@ -186,11 +186,14 @@ def rollout(
     q: jnp.ndarray,
     tau_prev: jnp.ndarray,
     taus: jnp.ndarray,
+    unroll: int = 1,
 ) -> tuple[jnp.ndarray, ElmanState]:
     """Parallel-mode prediction (Fig. 4.6): q_m(k+1 … k+N) from torques ``taus`` (N, 2).
 
     The network's own poses are fed back; nothing is mutated.  Returns the
     predicted poses ``(N, 3)`` and the recurrent state after the last step.
+    ``unroll`` steps are laid out in each pass of the compiled loop (`unrolled`
+    gives the training windows' figure); the arithmetic is the same.
     """
 
     def body(carry, tau):
@@ -198,8 +201,24 @@ def rollout(
         q_next, st, _ = step(form, ts, model, st, qp, qc, tp, tau)
         return (st, qc, q_next, tau), q_next
 
-    (state, _, _, _), poses = jax.lax.scan(body, (state, q_prev, q, tau_prev), taus)
+    (state, _, _, _), poses = jax.lax.scan(body, (state, q_prev, q, tau_prev), taus, unroll=unroll)
     return poses, state
+
+
+UNROLL = 8
+"""Samples of a recurrent pass laid out in each iteration of its compiled loop.
+
+XLA's CPU backend pays a fixed cost for every iteration of a loop, which for a
+cell 8 units wide is most of a sample's time.  Measured on the default
+6000-sample set: a series-parallel pass 12.1 ms rolled, 6.1 unrolled by 4,
+4.7 by 8, 7.5 by 16; a parallel-stage epoch of 5-sample windows 131–178 ms
+with the window's loop rolled, 52 ms with it laid out whole.
+"""
+
+
+def unrolled(length: int) -> int:
+    """How many of a ``length``-sample pass to lay out per loop iteration: all of a short one, else `UNROLL`."""
+    return max(1, min(length, UNROLL))
 
 
 def thesis_jacobian(
