@@ -1,15 +1,22 @@
-"""The default identifier's training, Appendix D's per-pattern rule beside full-batch LM, with its quality gates.
+"""The default identifier's training beside Appendix D's per-pattern rule and full-batch LM, with its quality gates.
 
 For each seed, trains the default robot's identifier (the default
-``[identifier]``, 6000 samples) with ``training = "patterns"`` and with
-``training = "lm"`` in the same process, and prints one row per training:
+``[identifier]``, 6000 samples) by each method in the same process, taking
+turns: ``batched`` (the default: ``training = "patterns"``, 16 windows an
+update in the parallel stage), ``appendix-d`` (``parallel_batch = 1``, one
+update a pattern in both stages) and ``lm`` (``training = "lm"``); and prints
+one row per training:
 wall time (compilation included, as a user waits for it), gate retrains,
 test one-step MSE (4.10) and the 5-step position error's median and p95 per
 speed band, with the gates of issue 8 (≤ 0.3 m/s 1.5 / 3.5 cm, fastest band
 4 / 10 cm, one-step 4e-5).  Then the medians per method and their ratio.
 Run::
 
-    python benchmarks/identifier_training.py [--seeds 0 1 2 3 4] [--methods lm patterns]
+    python benchmarks/identifier_training.py [--seeds 0 1 2 3 4] [--methods batched appendix-d lm]
+
+The first training of each method compiles its stages: with more than one
+seed the medians leave the first seed out (compilation apart), so give one
+more (``--seeds 9 0 1 2 3 4``, say).
 """
 
 from __future__ import annotations
@@ -26,12 +33,17 @@ from cnpc.scenario import load_scenario
 use_float64()  # the script calls cnpc's internals directly (`cnpc._jax`)
 
 GATES = {"0-0.3": (0.015, 0.035), "1-2": (0.04, 0.10)}
+METHODS = {
+    "batched": [],
+    "appendix-d": ["identifier.training=patterns", "identifier.parallel_batch=1"],
+    "lm": ["identifier.training=lm"],
+}
 ONE_STEP_GATE = 4e-5
 
 
 def one(seed: int, method: str) -> dict:
     """Train once; the row's figures and whether every gate holds."""
-    scenario = load_scenario(None, [f"identifier.training={method}"])
+    scenario = load_scenario(None, METHODS[method])
     start = time.perf_counter()
     ident, report, _ = train(identifier_plant(scenario), scenario.identifier, seed)
     wall = time.perf_counter() - start
@@ -46,7 +58,7 @@ def one(seed: int, method: str) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
-    parser.add_argument("--methods", nargs="+", default=["lm", "patterns"], choices=["lm", "patterns"])
+    parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
     args = parser.parse_args()
     print("| seed | training | wall s | trainings | test one-step MSE | ≤ 0.3 m/s median / p95 cm "
           "| 0.3–1 m/s cm | 1–2 m/s cm | gates |")  # fmt: skip
@@ -60,11 +72,13 @@ def main() -> None:
                      for b in ("0-0.3", "0.3-1", "1-2")]  # fmt: skip
             print(f"| {seed} | {method} | {row['wall']:.1f} | {row['attempts']} | {row['one_step']:.2e} | "
                   f"{' | '.join(cells)} | {'hold' if row['ok'] else 'FAIL'} |", flush=True)  # fmt: skip
-    medians = {m: statistics.median(r["wall"] for r in rows if r["method"] == m) for m in args.methods}
+    warm = [r for r in rows if r["seed"] != args.seeds[0]] or rows  # the first seed's trainings compile
+    medians = {m: statistics.median(r["wall"] for r in warm if r["method"] == m) for m in args.methods}
     for method, median in medians.items():
-        print(f"median wall time, {method}: {median:.1f} s")
-    if len(medians) == 2:
-        print(f"ratio patterns / lm: {medians['patterns'] / medians['lm']:.1f}")
+        print(f"median wall time, {method}: {median:.1f} s (seeds {sorted({r['seed'] for r in warm})})")
+    for method in medians:
+        if method != args.methods[0]:
+            print(f"ratio {args.methods[0]} / {method}: {medians[args.methods[0]] / medians[method]:.3f}")
 
 
 if __name__ == "__main__":

@@ -22,8 +22,8 @@ from cnpc.identify import (
     train,
 )
 from cnpc.identify.batch import _flatten, _unflatten, levenberg_marquardt
-from cnpc.identify.parallel import window_weights
-from cnpc.identify.series import series_epoch
+from cnpc.identify.parallel import window_epoch, window_weights
+from cnpc.identify.series import series_epoch, series_pass
 from cnpc.identify.validate import window_speeds
 from cnpc.nn import posture
 from cnpc.nn.elman import ElmanParams, ElmanState, bipolar_sigmoid, elman_step, init_params, zero_state
@@ -33,6 +33,7 @@ from cnpc.robot import Disturbance, Plant, RobotParams
 PLANT = Plant(RobotParams(), Disturbance(), 0.5)
 FAST = {  # Appendix D's per-pattern rule, whose epochs these tests count (the LM stages' tests set "lm")
     "training": "patterns",
+    "parallel_batch": 1,
     "train_samples": 200,
     "test_samples": 100,
     "series_epochs": 40,
@@ -414,3 +415,31 @@ def test_lm_training_fits_both_stages_and_is_deterministic():
     assert report.test["mse_parallel"] < 3e-3
     again, _, _ = train(PLANT, settings, seed=0)
     np.testing.assert_array_equal(np.asarray(again.model.params.W), np.asarray(ident.model.params.W))
+
+
+def test_a_batched_parallel_update_sums_its_windows_gradients():
+    # identifier.parallel_batch: a row of windows steps along the sum of their gradients at the rate; a row
+    # of one is Appendix D's per-pattern update, and padding (mask 0) adds nothing.
+    model = random_model(posture.BODY, 4)
+    rng = np.random.default_rng(4)
+    q = np.cumsum(rng.normal(0, 0.05, (12, 3)), axis=0)
+    tau = rng.normal(0, 0.05, (11, 2))
+    patterns = Patterns(np.vstack([q[:1], q[:-2]]), q[:-1], np.vstack([np.zeros((1, 2)), tau[:-1]]), tau, q[1:])
+    data = patterns.device_arrays()
+    _, states = series_pass(posture.BODY, 0.5, model, data)
+    weights = jnp.asarray(rng.uniform(0.5, 1.5, 8))
+    vel = jax.tree.map(jnp.zeros_like, model.params)
+
+    def epoch(starts, mask, rate):
+        rows, keep = jnp.asarray(starts), jnp.asarray(mask, dtype=jnp.float64)
+        return window_epoch(posture.BODY, 0.5, 3, model, vel, data, states, rows, keep, weights, rate, 0.0)
+
+    flat = lambda params: np.concatenate([np.ravel(a) for a in params])  # noqa: E731
+    p0 = flat(model.params)
+    g = [p0 - flat(epoch([[s]], [[1]], 1.0)[0]) for s in (2, 5)]
+    both, _, mse = epoch([[2, 5]], [[1, 1]], 0.01)
+    np.testing.assert_allclose(flat(both), p0 - 0.01 * (g[0] + g[1]), rtol=1e-12, atol=1e-15)
+    padded, _, mse_padded = epoch([[2, 0]], [[1, 0]], 0.01)
+    np.testing.assert_allclose(flat(padded), p0 - 0.01 * g[0], rtol=1e-12, atol=1e-15)
+    assert float(mse_padded) == pytest.approx(float(epoch([[2]], [[1]], 0.01)[2]), rel=1e-12)
+    assert float(mse) > 0

@@ -29,6 +29,7 @@ SMALL = IdentifierSettings(
     restart_epochs=5,
     gate=None,
     training="patterns",
+    parallel_batch=1,  # Appendix D's per-pattern rule, on which these tests' bounds were measured
 )
 
 

@@ -87,20 +87,28 @@ def zeros_like(params: ElmanParams) -> ElmanParams:
 
 
 def best_draw(settings: IdentifierSettings, patterns: Patterns, ts: float, seed: int) -> int:
-    """The weight draw (of ``settings.restarts``) with the lowest MSE after ``restart_epochs``."""
+    """The weight draw (of ``settings.restarts``) with the lowest MSE after ``restart_epochs``.
+
+    The draws train side by side, one `series_epoch` mapped over them (`jax.vmap`): on the default set
+    an epoch of four draws costs about two of one.
+    """
     if settings.restarts == 1:
         return 0
     form, data = settings.posture_form, patterns.device_arrays()
-    candidates = []
-    for draw in range(settings.restarts):
-        model = initial_model(settings, patterns, ts, seed, draw)
-        velocity = zeros_like(model.params)
-        for _ in range(settings.restart_epochs):
-            params, velocity, mse = series_epoch(form, ts, model, velocity, data, settings.rate, settings.momentum)
-            model = model._replace(params=params)
-        score = float(mse)
-        candidates.append((score if np.isfinite(score) else np.inf, draw))
-    return min(candidates)[1]
+    draws = [initial_model(settings, patterns, ts, seed, draw) for draw in range(settings.restarts)]
+    models = jax.tree.map(lambda *a: jnp.stack(a), *draws)
+    velocity = zeros_like(models.params)
+    for _ in range(settings.restart_epochs):
+        params, velocity, mse = _draws_epoch(form, ts, models, velocity, data, settings.rate, settings.momentum)
+        models = models._replace(params=params)
+    scores = np.asarray(mse)
+    return int(np.argmin(np.where(np.isfinite(scores), scores, np.inf)))
+
+
+@partial(jax.jit, static_argnums=(0, 1))
+def _draws_epoch(form: posture.Form, ts: float, models, velocity, data, rate: float, momentum: float) -> tuple:
+    """`series_epoch` of every draw at once (the leading axis of ``models`` and ``velocity``)."""
+    return jax.vmap(lambda m, v: series_epoch(form, ts, m, v, data, rate, momentum))(models, velocity)
 
 
 def train_series(

@@ -85,7 +85,10 @@ class IdentifierSettings(Settings):
         gradient sums five steps' sensitivities.
     parallel_batch : int
         Windows per update of ``parallel = "windows"``, their gradients summed
-        (1: Appendix D's one update per pattern), at most 1000.
+        at the per-window rate (1: Appendix D's one update per pattern), at
+        most 1000.  16 by default: the stage's epochs cost a third as much,
+        and over seeds 0–9 the predictive loops on it track as on the
+        per-pattern rule's identifiers (docs/thesis.md, D18b).
     slow_speed : float, optional
         v₀ of the parallel stage's window weights ``1/(1 + (v/v₀)²)``, m/s
         (0.6; None: unweighted), so that slow windows are not drowned by the
@@ -125,7 +128,7 @@ class IdentifierSettings(Settings):
     parallel_epochs: int = Field(500, ge=0, le=MAX_EPOCHS)
     parallel_mse: float = Field(0.0, ge=0)
     parallel_learning_rate: float | None = Field(None, ge=1e-9, le=10)
-    parallel_batch: int = Field(1, ge=1, le=1000)
+    parallel_batch: int = Field(16, ge=1, le=1000)
     slow_speed: float | None = Field(0.6, ge=1e-3, le=100)
     window: int = Field(5, ge=1, le=MAX_WINDOW)
     train_samples: int = Field(6000, ge=10, le=MAX_SAMPLES)
