@@ -49,7 +49,7 @@ def pytest_configure(config: pytest.Config) -> None:
     """One cache folder for the whole run, its workers and their CLI subprocesses, unless one is set.
 
     The default scenario's controller predicts with the learned identifier:
-    the first test that needs it trains it (about a minute), every later one,
+    the first test that needs it trains it (about half a minute), every later one,
     in any worker, loads it (a worker that misses while another trains waits
     for it: `cnpc.pending.made_once`).  XLA's compiled programs and cnpc's
     exported loops are kept there too (`cnpc._jax.use_compilation_cache`), so
