@@ -390,8 +390,10 @@ def test_the_thesis_rule_takes_one_step_a_sample_unless_told():
     assert (neural.steps(free), neural.initial_damping(free)) == (5, 1e-4)
     assert (neural.steps(limited), neural.initial_damping(limited)) == (8, 1e-2)
     assert (pid.steps(free), pid.initial_damping(free)) == (8, 1e-2)
-    one = adaptive.NeuralSettings(horizon=1)  # N = 1: the light solve's long first steps overshoot the square's corners
-    assert (one.steps(free), one.initial_damping(free)) == (8, 1e-2)
+    for short in (1, 2):  # N ≤ 2: the light solve's long first steps overshoot the square's corners
+        n = adaptive.NeuralSettings(horizon=short)
+        assert (n.steps(free), n.initial_damping(free)) == (8, 1e-2)
+    assert adaptive.NeuralSettings(horizon=3).steps(free) == 5
     assert adaptive.NeuralSettings(iterations=3, damping=0.5).initial_damping(free) == 0.5
 
 

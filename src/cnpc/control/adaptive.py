@@ -73,7 +73,7 @@ class PredictiveSettings(Settings):
     iterations, damping : int, float, optional
         Optimiser iterations a sample (1 to 100) and λ₀, the LM damping each
         solve starts from.  Default 8 from 10⁻² for ``"lm"``, 5 from 10⁻⁴ for
-        ``neural`` at N ≥ 2 without a wheel-speed limit (docs/thesis.md, D23a);
+        ``neural`` at N ≥ 3 without a wheel-speed limit (docs/thesis.md, D23a);
         1 for ``"thesis"``: (5.65–5.66) and the like take one step a sample.
     q, r : float, optional
         Weights of the pose and the feedback-torque terms.  Defaults: scaled
@@ -167,8 +167,8 @@ class PredictiveSettings(Settings):
         return self.damping if self.damping is not None else (1e-4 if self._light(robot) else 1e-2)
 
     def _light(self, robot: RobotParams) -> bool:
-        """Whether the light solve is the default: a well-conditioned decision vector, N ≥ 2, no wheel limit (D23a)."""
-        return self.well_conditioned and self.horizon > 1 and self.wheel_limit(robot) is None
+        """Whether the light solve is the default: a well-conditioned decision vector, N ≥ 3, no wheel limit (D23a)."""
+        return self.well_conditioned and self.horizon > 2 and self.wheel_limit(robot) is None
 
     def weights(self, reference: str = "lemniscate") -> tuple[float, float]:
         """(Q, R) in force on a reference of kind ``reference`` (see ``q, r``)."""
