@@ -44,7 +44,7 @@ from cnpc.identify.parallel import window_weights
 from cnpc.identify.patterns import Patterns, pose_mse
 from cnpc.identify.series import Progress, series_pass
 from cnpc.identify.settings import IdentifierSettings
-from cnpc.identify.validate import window_speeds, window_starts
+from cnpc.identify.validate import window_error, window_speeds, window_starts
 from cnpc.nn import posture
 from cnpc.nn.elman import ElmanParams
 
@@ -72,15 +72,6 @@ def _series_residual(form: posture.Form, ts: float, model: posture.PostureModel,
     return out - (form.raw_target(q, q_next) - model.out_mean) / model.out_std
 
 
-def _window_error(form: posture.Form, ts: float, window: int, model: posture.PostureModel, states, data, s):
-    """One free-run window's pose errors (window, 3) from the measured history at sample ``s``, m and rad."""
-    q_prev, q, tau_prev, tau, q_next = data
-    state = jax.tree.map(lambda a: a[s], states)
-    taus = jax.lax.dynamic_slice_in_dim(tau, s, window)
-    pred = posture.rollout(form, ts, model, state, q_prev[s], q[s], tau_prev[s], taus, posture.unrolled(window))[0]
-    return pred - jax.lax.dynamic_slice_in_dim(q_next, s, window)
-
-
 def _window_residual(err: jnp.ndarray, model: posture.PostureModel, weight: jnp.ndarray) -> jnp.ndarray:
     """A window's residual rows (3 window,): its errors over `posture.pose_scale`, times √(w_s / N)."""
     return (jnp.sqrt(weight / err.shape[0]) * err / posture.pose_scale(model)).reshape(-1)
@@ -99,7 +90,7 @@ def _rows(stage: str, form, ts, window, model, flat, shapes, data, weights) -> t
         if stage == "series":
             return _series_residual(form, ts, mw, jax.tree.map(lambda a: a[index], states),
                                     jax.tree.map(lambda a: a[index], data))  # fmt: skip
-        return _window_residual(_window_error(form, ts, window, mw, states, data, index), mw, weights[index])
+        return _window_residual(window_error(form, ts, window, mw, data, states, index), mw, weights[index])
 
     return rows, preds, states
 
@@ -116,7 +107,7 @@ def _cost(stage, form, ts, window, model, flat, shapes, data, weights, starts) -
         r = jax.vmap(lambda i: rows(flat, i))(jnp.arange(data[0].shape[0]))
         return jnp.sum(r**2), pose_mse(preds, data[4])
     m = model._replace(params=_unflatten(flat, shapes))
-    err = jax.vmap(lambda s: _window_error(form, ts, window, m, states, data, s))(starts)
+    err = jax.vmap(lambda s: window_error(form, ts, window, m, data, states, s))(starts)
     r = jax.vmap(lambda e, w: _window_residual(e, m, w))(err, weights[starts])
     return jnp.sum(r**2), jnp.mean(jnp.sum(err**2, axis=-1))
 

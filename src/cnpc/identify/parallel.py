@@ -19,7 +19,7 @@ from cnpc._jax import jax, jnp
 from cnpc.identify.patterns import Patterns, pose_mse
 from cnpc.identify.series import Progress, annealed, series_pass, sgd, zeros_like
 from cnpc.identify.settings import IdentifierSettings
-from cnpc.identify.validate import window_mse, window_speeds, window_starts
+from cnpc.identify.validate import window_error, window_mse, window_speeds, window_starts
 from cnpc.nn import posture
 from cnpc.nn.elman import zero_state
 
@@ -93,14 +93,10 @@ def window_epoch(
     steps along the sum of its row's window gradients, so a row of one window is Appendix D's
     per-pattern update and a row of ``batch`` approximates ``batch`` of them at the same rate.
     """
-    q_prev, q, tau_prev, tau, q_next = data
 
     def loss(params, s, keep):
         m = model._replace(params=params)
-        st = jax.tree.map(lambda a: a[s], states)
-        taus = jax.lax.dynamic_slice_in_dim(tau, s, window)
-        pred = posture.rollout(form, ts, m, st, q_prev[s], q[s], tau_prev[s], taus, posture.unrolled(window))[0]
-        err = pred - jax.lax.dynamic_slice_in_dim(q_next, s, window)
+        err = window_error(form, ts, window, m, data, states, s)
         scaled = 0.5 * jnp.mean(jnp.sum((err / posture.pose_scale(m)) ** 2, axis=-1))
         return keep * weights[s] * scaled, keep * jnp.sum(err**2, axis=-1)
 

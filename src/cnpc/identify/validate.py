@@ -27,17 +27,27 @@ def window_starts(n: int, window: int) -> np.ndarray:
     return np.arange(0, n - window + 1)
 
 
+def window_run(form: posture.Form, ts: float, window: int, model, data, states, s) -> jnp.ndarray:
+    """The free run of ``window`` samples from the measured history at sample ``s``: (window, 3).
+
+    ``states`` are the recurrent states of a series-parallel pass (`series_pass`), ``data`` the
+    patterns' `Patterns.device_arrays`.
+    """
+    q_prev, q, tau_prev, tau, _ = data
+    st = jax.tree.map(lambda a: a[s], states)
+    taus = jax.lax.dynamic_slice_in_dim(tau, s, window)
+    return posture.rollout(form, ts, model, st, q_prev[s], q[s], tau_prev[s], taus, posture.unrolled(window))[0]
+
+
+def window_error(form: posture.Form, ts: float, window: int, model, data, states, s) -> jnp.ndarray:
+    """`window_run`'s pose errors against the measured poses q(s+1 … s+window): (window, 3), m and rad."""
+    return window_run(form, ts, window, model, data, states, s) - jax.lax.dynamic_slice_in_dim(data[4], s, window)
+
+
 @partial(jax.jit, static_argnums=(0, 1, 2))
 def window_predictions(form: posture.Form, ts: float, window: int, model, data, states, starts) -> jnp.ndarray:
     """Free runs of ``window`` samples from the measured history at each start: (S, window, 3)."""
-    q_prev, q, tau_prev, tau, _ = data
-
-    def one(s):
-        st = jax.tree.map(lambda a: a[s], states)
-        taus = jax.lax.dynamic_slice_in_dim(tau, s, window)
-        return posture.rollout(form, ts, model, st, q_prev[s], q[s], tau_prev[s], taus, posture.unrolled(window))[0]
-
-    return jax.vmap(one)(starts)
+    return jax.vmap(lambda s: window_run(form, ts, window, model, data, states, s))(starts)
 
 
 @float64
