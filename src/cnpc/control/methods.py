@@ -49,7 +49,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from cnpc._jax import jnp
+from cnpc._jax import jax, jnp
 from cnpc.control.base import kanayama_law, robot_frame_error
 from cnpc.control.limits import SpeedLimits
 from cnpc.robot import RobotParams, body_speeds, inverse_dynamics, wheel_speeds
@@ -71,10 +71,12 @@ class Context(NamedTuple):
     # it too without a limit; under one, the end speeds of the governed torques before (`predictive.rollout`)
 
 
-def step_set(p: jnp.ndarray, i: int, width: int, sets: int) -> jnp.ndarray:
-    """The ``width`` values of p that horizon step i uses: its own set, or the last one past ``sets``."""
-    j = min(i, sets - 1)
-    return p[width * j : width * j + width]
+def step_set(p: jnp.ndarray, i: Any, width: int, sets: int) -> jnp.ndarray:
+    """The ``width`` values of p that horizon step i uses: its own set, or the last one past ``sets``.
+
+    ``i`` may be traced (the rollout's scan counter).
+    """
+    return jax.lax.dynamic_slice_in_dim(p, width * jnp.minimum(i, sets - 1), width)
 
 
 def moved_on(p: jnp.ndarray, width: int) -> jnp.ndarray:
@@ -104,7 +106,7 @@ class Neural:
         t = self.max_torque
         return (-t - tau_ff[: self.horizon]).ravel(), (t - tau_ff[: self.horizon]).ravel()
 
-    def feedback(self, p: jnp.ndarray, i: int, ctx: Context, carry: Any) -> tuple[jnp.ndarray, Any]:
+    def feedback(self, p: jnp.ndarray, i: Any, ctx: Context, carry: Any) -> tuple[jnp.ndarray, Any]:
         pair = step_set(p, i, 2, self.horizon)
         if self.limits is None:
             return pair, carry
@@ -136,7 +138,7 @@ class Pid:
     def bounds(self, tau_ff: jnp.ndarray, p_last: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
         return -jnp.full(self.size(), self.gain_limit), jnp.full(self.size(), self.gain_limit)
 
-    def feedback(self, p: jnp.ndarray, i: int, ctx: Context, carry: Any) -> tuple[jnp.ndarray, Any]:
+    def feedback(self, p: jnp.ndarray, i: Any, ctx: Context, carry: Any) -> tuple[jnp.ndarray, Any]:
         raw = robot_frame_error(ctx.ref, ctx.q, jnp)
         scale = jnp.asarray(self.error_scale)
         e, e_prev = raw / scale, carry / scale
@@ -200,7 +202,7 @@ class InverseDynamics:
         gains = self.base_gains(ctx.v_next) + p
         return kanayama_law(robot_frame_error(ctx.ref, ctx.q, jnp), ctx.v_next, ctx.w_next, gains, jnp)
 
-    def feedback(self, p: jnp.ndarray, i: int, ctx: Context, carry: Any) -> tuple[jnp.ndarray, Any]:
+    def feedback(self, p: jnp.ndarray, i: Any, ctx: Context, carry: Any) -> tuple[jnp.ndarray, Any]:
         speeds = ctx.speeds
         target = self.command(step_set(p, i, 3, self.sets), ctx)
         # The reference torques already supply the reference's own change of speed.

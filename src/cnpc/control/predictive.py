@@ -217,6 +217,18 @@ def terminal_residual(e: jnp.ndarray, cfg: Config, values: Values | None = None)
     return jnp.stack([e[0], e[1], 2.0 * jnp.sin(0.5 * e[2]) / jnp.sqrt(num.terminal_ky)]) / scale
 
 
+class _Step(NamedTuple):
+    """What one predicted sample of `rollout` gives: its residual rows, pose and torques."""
+
+    pose_res: jnp.ndarray  # (3,) the pose error at k+i+1
+    torque_res: jnp.ndarray  # (2,) the feedback τ_fb,i (or the governed torques less τ_ref)
+    speed_res: jnp.ndarray  # (2,) or (0,) without a speed term
+    envelope_res: jnp.ndarray  # (2,) or (0,) without an envelope penalty
+    pose: jnp.ndarray  # (3,) q_m(k+i+1)
+    tau: jnp.ndarray  # (2,) the torques applied at k+i
+    error: jnp.ndarray  # (3,) the raw robot-frame error at k+i+1 (the terminal cost's)
+
+
 def rollout(
     cfg: Config, p, pparams, start, ref, v, w, tau_ff, e_prev, p_last, method: Any = None, values: Values | None = None
 ) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
@@ -224,61 +236,80 @@ def rollout(
 
     ``method`` is the policy (default: the methodology's own, ``cfg.method``); ``values`` the numbers
     (default ``cfg.values()``; the compiled step passes them as an argument).
+
+    The H = N + coast samples are one `jax.lax.scan` (two without a limit: the horizon's, whose policy
+    acts, then the coast's on τ_ref alone), so the step's program holds each sample's arithmetic once
+    rather than H times: the default loop compiled in 5.5 s instead of 11.6 s, and a limited one in
+    7.0 s instead of 21.8 s, for the same samples' time (docs/architecture.md, *Compile time*).
     """
     method = cfg.method if method is None else method
     num = cfg.values() if values is None else values
     s, qp, q, tp = start
-    carry = e_prev
-    pose_res, torque_res, speed_res, envelope_res, poses, taus = [], [], [], [], [], []
     speeds = speed_estimate(qp, q, tp, cfg.robot, cfg.ts, jnp)
-    for i in range(cfg.horizon + cfg.coast):
+    none = jnp.zeros(0)
+
+    def sample(carry, xs, acts: bool):
+        s, qp, q, tp, speeds, memory = carry
+        i, ref_i, ref_next, v_i, w_i, v_next, w_next, tau_ref = xs
         # The thesis's gradient (5.71-5.86, 5.152-5.204): the policy reads the predicted poses, speeds and its
         # memory as constants, so p reaches pose i+1 only through the torque just before it.
-        seen = (qp, q, tp, speeds, carry) if cfg.exact else sg((qp, q, tp, speeds, carry))
-        ctx = Context(*seen[:3], ref[i], v[i], w[i], v[i + 1], w[i + 1], tau_ff[i], seen[3])
-        if i < cfg.horizon or cfg.limits is not None:  # under a limit the coast holds p's last set
-            u, carry = method.feedback(p, i, ctx, seen[4])
+        seen = (qp, q, tp, speeds, memory) if cfg.exact else sg((qp, q, tp, speeds, memory))
+        ctx = Context(*seen[:3], ref_i, v_i, w_i, v_next, w_next, tau_ref, seen[3])
+        if acts:  # under a limit the coast acts too: it holds p's last set
+            u, memory = method.feedback(p, i, ctx, seen[4])
         else:
             u = jnp.zeros(2)
-        tau = clip(tau_ff[i] + u, -cfg.max_torque, cfg.max_torque)
+        tau = clip(tau_ref + u, -cfg.max_torque, cfg.max_torque)
         if cfg.limits is not None:  # every predicted sample ends within the wheel-speed limit
             tau = cfg.limits.govern(seen[3], tau)
-            u = tau - tau_ff[i]  # the feedback the governed torques amount to
-        if i < cfg.horizon:
-            torque_res.append(u / cfg.max_torque if cfg.scaled else u)
+            u = tau - tau_ref  # the feedback the governed torques amount to
         if cfg.exact:
             q_next, s = cfg.predictor.one_step(pparams, s, qp, q, tp, tau)
         else:
             q_next, s = _thesis_step(cfg, pparams, s, qp, q, tp, tau)
-        e = robot_frame_error(ref[i + 1], q_next, jnp)
-        pose_res.append(e / jnp.asarray(num.error_scale) if cfg.scaled else e)
+        e = robot_frame_error(ref_next, q_next, jnp)
         mean = mean_speeds(q, q_next, cfg.ts, jnp)
+        speed_res = envelope_res = none
         if cfg.speed_weight > 0:
-            dv = mean - mean_speeds(ref[i], ref[i + 1], cfg.ts, jnp)
-            speed_res.append(dv / jnp.asarray(num.speed_scale))
+            speed_res = (mean - mean_speeds(ref_i, ref_next, cfg.ts, jnp)) / jnp.asarray(num.speed_scale)
         # Predictions beyond the data are not to be relied on (docs/thesis.md, *Envelope penalty*).
         if cfg.envelope_weight > 0 and np.isfinite(cfg.envelope[0]):
-            beyond = maximum(jnp.abs(mean) - jnp.asarray(num.envelope), 0.0)
-            envelope_res.append(beyond / jnp.asarray(num.speed_scale))
-        poses.append(q_next)
-        taus.append(tau)
+            envelope_res = maximum(jnp.abs(mean) - jnp.asarray(num.envelope), 0.0) / jnp.asarray(num.speed_scale)
+        out = _Step(
+            e / jnp.asarray(num.error_scale) if cfg.scaled else e,
+            u / cfg.max_torque if cfg.scaled else u,
+            speed_res, envelope_res, q_next, tau, e,
+        )  # fmt: skip
         if cfg.limits is not None:  # the model's end speeds: the torques stay feasible whatever the predictor
             speeds = cfg.limits.end_speeds(speeds, tau)
-        qp, q, tp = q, q_next, tau
-        if cfg.limits is None:
-            speeds = speed_estimate(qp, q, tp, cfg.robot, cfg.ts, jnp)
-    parts = [jnp.sqrt(num.q) * jnp.concatenate(pose_res), jnp.sqrt(num.r) * jnp.concatenate(torque_res)]
-    if speed_res:
-        parts.append(jnp.sqrt(num.speed_weight) * jnp.concatenate(speed_res))
-    if envelope_res:
-        parts.append(jnp.sqrt(num.envelope_weight) * jnp.concatenate(envelope_res))
+        else:
+            speeds = speed_estimate(q, q_next, tau, cfg.robot, cfg.ts, jnp)
+        return (s, q, q_next, tau, speeds, memory), out
+
+    H = cfg.horizon + cfg.coast
+    xs = (jnp.arange(H), ref[:H], ref[1 : H + 1], v[:H], w[:H], v[1 : H + 1], w[1 : H + 1], tau_ff[:H])
+    split = H if cfg.limits is not None else cfg.horizon
+    carry, steps = jax.lax.scan(partial(sample, acts=True), (s, qp, q, tp, speeds, e_prev), _rows(xs, 0, split))
+    if split < H:
+        _, coast = jax.lax.scan(partial(sample, acts=False), carry, _rows(xs, split, H))
+        steps = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), steps, coast)
+    parts = [jnp.sqrt(num.q) * steps.pose_res.ravel(), jnp.sqrt(num.r) * steps.torque_res[: cfg.horizon].ravel()]
+    if cfg.speed_weight > 0:
+        parts.append(jnp.sqrt(num.speed_weight) * steps.speed_res.ravel())
+    if steps.envelope_res.size:
+        parts.append(jnp.sqrt(num.envelope_weight) * steps.envelope_res.ravel())
     if cfg.terminal_weight > 0:
-        parts.append(jnp.sqrt(num.terminal_weight) * terminal_residual(e, cfg, num))  # e: the last pose's error
+        parts.append(jnp.sqrt(num.terminal_weight) * terminal_residual(steps.error[-1], cfg, num))
     if cfg.smoothing > 0:
         parts.append(jnp.sqrt(num.smoothing) * (p - p_last))
     if cfg.anchor > 0:
         parts.append(jnp.sqrt(num.anchor) * (p - jnp.asarray(cfg.method.initial())))
-    return jnp.concatenate(parts), jnp.stack(poses), jnp.stack(taus)
+    return jnp.concatenate(parts), steps.pose, steps.tau
+
+
+def _rows(xs: tuple, first: int, last: int) -> tuple:
+    """Rows ``first … last−1`` of every array of ``xs``."""
+    return tuple(a[first:last] for a in xs)
 
 
 def _where(flag, a, b):
@@ -412,7 +443,7 @@ def step(
     )  # fmt: skip
     starts = jnp.vstack([pose[None], poses[:-1]])
     speeds = mean_speeds(starts, poses, cfg.ts, jnp)
-    ends = jnp.stack([speed_estimate(starts[i], poses[i], taus[i], cfg.robot, cfg.ts, jnp) for i in range(len(taus))])
+    ends = jax.vmap(lambda a, b, t: speed_estimate(a, b, t, cfg.robot, cfg.ts, jnp))(starts, poses, taus)
     info = {
         "cost": sol.cost,
         "cost_start": sol.initial_cost,
