@@ -12,6 +12,7 @@ from cnpc.control import adaptive, feedforward, methods, predictive
 from cnpc.control.base import robot_frame_error
 from cnpc.control.optimiser import gradient_steps, levenberg_marquardt
 from cnpc.control.registry import build_controller
+from cnpc.control.track import TRACK_BUCKET, pad_track
 from cnpc.identify import Identifier, IdentifierSettings, train
 from cnpc.pipeline import build_plant
 from cnpc.robot import RobotParams
@@ -70,6 +71,7 @@ def test_gradient_matches_finite_differences_of_the_cost(identifier, kind):
     _, prob, st = _problem(identifier, kind)
     p = st["state"].p + 0.01
 
+    @jax.jit  # one program for the 2n evaluations (eagerly, each would trace and compile the rollout's scan)
     def cost(x):
         r = prob.residual(x)
         return 0.5 * r @ r
@@ -303,12 +305,13 @@ def test_the_velocity_law_5_214_makes_5_217_decrease():
     V = ½(e_x² + e_y²) + (1 − cos e_θ)/k_y never grows (5.221) and falls, from 10 random errors."""
     gains, v_r, w_r = (1.5, 25.0, 8.0), 0.2, 0.3
     law = methods.InverseDynamics(ROBOT, 0.5, gains, gains, gains)
+    command = jax.jit(law.command)  # one program for the 6000 evaluations, not 6000 eager dispatches of each op
     z2 = jnp.zeros(2)
 
     def rates(x):  # x = [robot pose, reference pose]
         q, r = x[:3], x[3:]
         ctx = methods.Context(q, q, z2, r, v_r, w_r, v_r, w_r, z2, z2)
-        v, w = np.asarray(law.command(jnp.zeros(3), ctx))
+        v, w = np.asarray(command(jnp.zeros(3), ctx))
         return np.array([v * np.cos(q[2]), v * np.sin(q[2]), w, v_r * np.cos(r[2]), v_r * np.sin(r[2]), w_r])
 
     rng = np.random.default_rng(0)
@@ -499,13 +502,13 @@ def test_the_feedforward_network_is_cached_and_the_cache_is_exact(identifier, tm
 
 def test_the_track_carries_the_reference_on_at_its_last_speeds():
     ref = load_scenario({"trajectory": {"kind": "circle"}, "simulation": {"samples": 40}}).reference()
-    track = predictive.pad_track(ref, ROBOT, 30)
-    pose = np.asarray(track.pose)
-    assert pose.shape == (predictive.TRACK_BUCKET, 3)  # at least 30 more, rounded up to a bucket
+    padded = pad_track(ref, ROBOT, 30)
+    pose = np.asarray(padded.pose)
+    assert pose.shape == (TRACK_BUCKET, 3)  # at least 30 more, rounded up to a bucket
     np.testing.assert_array_equal(pose[:40], ref.pose)
     np.testing.assert_allclose(np.hypot(pose[40:, 0], pose[40:, 1]), 1.0, atol=1e-9)  # still on the unit circle
     np.testing.assert_allclose(np.diff(pose[39:, 2]), ref.w[-1] * ref.sample_time, atol=1e-12)
-    np.testing.assert_allclose(np.asarray(track.tau_id)[40:], 0.0, atol=1e-12)  # no acceleration past the end
+    np.testing.assert_allclose(np.asarray(padded.tau_id)[40:], 0.0, atol=1e-12)  # no acceleration past the end
 
 
 def test_the_thesis_feedforward_step_descends_the_measured_error(identifier):

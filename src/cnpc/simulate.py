@@ -119,7 +119,7 @@ def _written_loop(plant: Plant, controller: Controller, ctrl_state: Any, state: 
 
 CHUNK = 25
 """The compiled loop's chunk, samples: the progress callback is fed every 25 samples, and every run length
-shares one compiled program (with a track padded to a bucket, `cnpc.control.predictive.pad_track`)."""
+shares one compiled program (with a track padded to a bucket, `cnpc.control.track.pad_track`)."""
 
 
 def chunk_scan(plant_step: Callable, step: Callable, sample_time: float, length: int) -> Callable:

@@ -23,6 +23,7 @@ from cnpc.control import methods, predictive
 from cnpc.control.base import Compiled, Diagnostics
 from cnpc.control.limits import SpeedLimits
 from cnpc.control.predictor import make_predictor
+from cnpc.control.track import pad_track
 from cnpc.identify.model import Identifier
 from cnpc.robot import RobotParams
 from cnpc.settings import Settings
@@ -446,7 +447,7 @@ class PredictiveController:
             e_prev=on_device(np.zeros(3)),
             ff_offline=ff,
         )
-        track = predictive.pad_track(reference, self.robot, cfg.horizon + cfg.coast + 2)
+        track = pad_track(reference, self.robot, cfg.horizon + cfg.coast + 2)
         return {"state": state, "track": track, "step": predictive.compiled_step(cfg), "cfg": cfg}
 
     @float64
