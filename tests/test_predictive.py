@@ -286,7 +286,8 @@ def test_the_pure_step_is_the_same_under_jit_and_vmap(identifier):
     states = jax.tree.map(stack, *[st["state"] for st, _ in runs])
     tracks = jax.tree.map(stack, *[st["track"] for st, _ in runs])
     poses = jnp.stack([pose for _, pose in runs])
-    batched = jax.vmap(lambda s, q, t: predictive.step(cfg, s, q, jnp.asarray(0), t))(states, poses, tracks)
+    # Compiled, as the batch runner runs it (eager, each of the step's operations would be dispatched batched).
+    batched = jax.jit(jax.vmap(lambda s, q, t: predictive.step(cfg, s, q, jnp.asarray(0), t)))(states, poses, tracks)
     for i in range(2):
         np.testing.assert_allclose(jitted[i][1], one_by_one[i][1], rtol=1e-9, atol=1e-12)  # XLA fuses differently
         np.testing.assert_allclose(batched[1][i], jitted[i][1], rtol=1e-9, atol=1e-12)
