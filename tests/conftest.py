@@ -70,11 +70,12 @@ def pytest_configure(config: pytest.Config) -> None:
 
 
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
-    """``-n auto`` (an option, pytest-xdist): a worker a core, at most four (each holds a gigabyte or more).
+    """``-n auto`` (pytest-xdist; the README's and CI's command): a worker a core, at most four (each holds a
+    gigabyte or more).
 
-    Not the default: on the developers' 2-core machine two workers ran the suite in 1007 s and 1267 s
-    against 1315–1461 s for one process (its tests already keep both cores partly busy: XLA's compiler
-    and thread pool, OpenBLAS), and a worker waiting on the other's identifier training sat idle.
+    On the developers' 2-core machine two workers ran the suite in 623 s against 842 s for one process
+    (0.74×; clean clones, one after the other).  Its tests already keep both cores partly busy (XLA's
+    compiler and thread pool, OpenBLAS), and a worker waiting on the other's identifier training sits idle.
     """
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     return max(1, min(4, cores))
