@@ -22,6 +22,7 @@ import os
 import statistics
 import subprocess
 import sys
+import time
 from collections import Counter, defaultdict
 
 CASES = {
@@ -42,9 +43,7 @@ EVENTS = {
 
 def measure(case: str) -> dict[str, float]:
     """One run of ``case`` in this process: the seconds of each event and the wall time."""
-    import time
-
-    import jax
+    import jax  # here, so the listener is registered before cnpc compiles anything
 
     totals: Counter = Counter()
     jax.monitoring.register_event_duration_secs_listener(lambda event, secs, **_: totals.update({event: secs}))

@@ -230,8 +230,8 @@ def rollout(
 
     The H = N + coast samples are one `jax.lax.scan` (two without a limit: the horizon's, whose policy
     acts, then the coast's on τ_ref alone), so the step's program holds each sample's arithmetic once
-    rather than H times: the default loop compiled in 5.5 s instead of 11.6 s, and a limited one in
-    7.0 s instead of 21.8 s, for the same samples' time (docs/architecture.md, *Compile time*).
+    rather than H times: XLA compiles it in 0.3–0.45 of the time, for the same samples' time
+    (``benchmarks/compile_time.py``; docs/architecture.md, *Compile time*).
     """
     method = cfg.method if method is None else method
     num = cfg.values() if values is None else values
@@ -285,7 +285,7 @@ def rollout(
         _, coast = jax.lax.scan(partial(sample, acts=False), carry, _rows(xs, split, H))
         steps = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), steps, coast)
     parts = [jnp.sqrt(num.q) * steps.pose_res.ravel(), jnp.sqrt(num.r) * steps.torque_res[: cfg.horizon].ravel()]
-    if cfg.speed_weight > 0:
+    if steps.speed_res.size:  # each optional term is present where `sample` computed its rows
         parts.append(jnp.sqrt(num.speed_weight) * steps.speed_res.ravel())
     if steps.envelope_res.size:
         parts.append(jnp.sqrt(num.envelope_weight) * steps.envelope_res.ravel())
