@@ -3,8 +3,10 @@
 For each seed, trains the default robot's identifier (the default
 ``[identifier]``, 6000 samples) by each method in the same process, taking
 turns: ``batched`` (the default: ``training = "patterns"``, 16 windows an
-update in the parallel stage), ``appendix-d`` (``parallel_batch = 1``, one
-update a pattern in both stages) and ``lm`` (``training = "lm"``); and prints
+update in the parallel stage, every other window an epoch), ``every-window``
+(``parallel_stride = 1``, the default before D18c), ``appendix-d``
+(``parallel_batch = 1``, one update a pattern in both stages, every window) and ``lm``
+(``training = "lm"``); and prints
 one row per training:
 wall time (compilation included, as a user waits for it), gate retrains,
 test one-step MSE (4.10) and the 5-step position error's median and p95 per
@@ -12,7 +14,7 @@ speed band, with the gates of issue 8 (≤ 0.3 m/s 1.5 / 3.5 cm, fastest band
 4 / 10 cm, one-step 4e-5).  Then the medians per method and their ratio.
 Run::
 
-    python benchmarks/identifier_training.py [--seeds 0 1 2 3 4] [--methods batched appendix-d lm]
+    python benchmarks/identifier_training.py [--seeds 0 1 2 3 4] [--methods batched every-window appendix-d lm]
 
 The first training of each method compiles its stages: with more than one
 seed the medians leave the first seed out (compilation apart), so give one
@@ -35,7 +37,8 @@ use_float64()  # the script calls cnpc's internals directly (`cnpc._jax`)
 GATES = {"0-0.3": (0.015, 0.035), "1-2": (0.04, 0.10)}
 METHODS = {
     "batched": [],
-    "appendix-d": ["identifier.training=patterns", "identifier.parallel_batch=1"],
+    "every-window": ["identifier.parallel_stride=1"],
+    "appendix-d": ["identifier.training=patterns", "identifier.parallel_batch=1", "identifier.parallel_stride=1"],
     "lm": ["identifier.training=lm"],
 }
 ONE_STEP_GATE = 4e-5

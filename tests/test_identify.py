@@ -10,6 +10,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from cnpc._jax import jax, jnp
+from cnpc.geometry import wrap_angle
 from cnpc.identify import (
     Identifier,
     IdentifierError,
@@ -22,18 +23,20 @@ from cnpc.identify import (
     train,
 )
 from cnpc.identify.batch import _flatten, _unflatten, levenberg_marquardt
-from cnpc.identify.parallel import window_epoch, window_weights
+from cnpc.identify.parallel import epoch_plans, window_epoch, window_weights
+from cnpc.identify.patterns import features
 from cnpc.identify.series import series_epoch, series_pass
 from cnpc.identify.validate import window_speeds
-from cnpc.nn import posture
+from cnpc.nn import excitation, posture
 from cnpc.nn.elman import ElmanParams, ElmanState, bipolar_sigmoid, elman_step, init_params, zero_state
 from cnpc.nn.excitation import ExcitationSettings, excite
-from cnpc.robot import Disturbance, Plant, RobotParams
+from cnpc.robot import Disturbance, Plant, RobotParams, inverse_dynamics
 
 PLANT = Plant(RobotParams(), Disturbance(), 0.5)
 FAST = {  # Appendix D's per-pattern rule, whose epochs these tests count (the LM stages' tests set "lm")
     "training": "patterns",
     "parallel_batch": 1,
+    "parallel_stride": 1,
     "train_samples": 200,
     "test_samples": 100,
     "series_epochs": 40,
@@ -94,7 +97,7 @@ def test_series_epoch_applies_appendix_d_rule():
     data = tuple(jnp.asarray(a)[None] for a in (qp, q, tp, tau, q_next))
     rate = 0.1
     vel = jax.tree.map(jnp.zeros_like, model.params)
-    new_params, _, _ = series_epoch(posture.THESIS, 0.5, model, vel, data, rate, 0.0)
+    new_params, _, _ = series_epoch(model, vel, features(posture.THESIS, 0.5, data), rate, 0.0)
     p = jax.tree.map(np.asarray, model.params)
     g = (np.concatenate([tau, q]) - np.asarray(model.in_mean)) / np.asarray(model.in_std)
     context = np.zeros(4)  # first pattern: α·0 + β·0
@@ -109,18 +112,24 @@ def test_series_epoch_applies_appendix_d_rule():
     np.testing.assert_allclose(new_params.VC, p.VC, rtol=1e-12)  # h° = 0 at the first pattern
 
 
-def test_series_epoch_updates_the_context_weights_by_hand():
-    # Two patterns: the second sees a non-zero context h°(2) = α h°(1) + β h(1) = β h(1),
-    # and Appendix D moves VC by η δ_h h°ᵀ.
-    model = random_model(posture.THESIS, 5)
+def _two_patterns() -> tuple:
+    """Two consecutive patterns after `HISTORY`: their torques, poses, next poses and device arrays."""
     qp, q, tp = HISTORY
     taus = np.array([[0.02, 0.01], [-0.01, 0.03]])
     qs = np.array([q, [0.18, 0.24, 0.37]])
     q_nexts = np.array([[0.18, 0.24, 0.37], [0.21, 0.27, 0.41]])
     data = tuple(jnp.asarray(a) for a in (np.array([qp, q]), qs, np.array([tp, taus[0]]), taus, q_nexts))
+    return taus, qs, q_nexts, data
+
+
+def test_series_epoch_updates_the_context_weights_by_hand():
+    # Two patterns: the second sees a non-zero context h°(2) = α h°(1) + β h(1) = β h(1),
+    # and Appendix D moves VC by η δ_h h°ᵀ.
+    model = random_model(posture.THESIS, 5)
+    taus, qs, q_nexts, data = _two_patterns()
     rate = 0.1
-    new_params, _, _ = series_epoch(posture.THESIS, 0.5, model, jax.tree.map(jnp.zeros_like, model.params), data,
-                                    rate, 0.0)  # fmt: skip
+    zero = jax.tree.map(jnp.zeros_like, model.params)
+    new_params, _, _ = series_epoch(model, zero, features(posture.THESIS, 0.5, data), rate, 0.0)
     p = jax.tree.map(np.array, model.params)
     alpha, beta = np.asarray(model.alpha), np.asarray(model.beta)
     in_mean, in_std = np.asarray(model.in_mean), np.asarray(model.in_std)
@@ -144,6 +153,21 @@ def test_series_epoch_updates_the_context_weights_by_hand():
     assert not np.allclose(new_params.VC, model.params.VC)
 
 
+def test_momentum_adds_the_last_step_again():
+    # §4.3.5's momentum: v <- mu v - eta g, w <- w + v.  Over two patterns the first step is the plain one
+    # (v starts at 0), so the gradients agree and the second update adds mu times the first step; at
+    # mu = 0 the program leaves the velocity out (sgd) and the weights are the plain rule's.
+    model = random_model(posture.THESIS, 5)
+    data = features(posture.THESIS, 0.5, _two_patterns()[3])
+    first = jax.tree.map(lambda a: a[:1], data)
+    zero = jax.tree.map(jnp.zeros_like, model.params)
+    p0, p1 = model.params, series_epoch(model, zero, first, 0.1, 0.0)[0]
+    plain, moving = series_epoch(model, zero, data, 0.1, 0.0)[0], series_epoch(model, zero, data, 0.1, 0.5)
+    for a, b, w0, w1 in zip(moving[0], plain, p0, p1, strict=True):
+        np.testing.assert_allclose(a, b + 0.5 * (w1 - w0), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(moving[1].W, moving[0].W - p1.W, rtol=1e-12, atol=1e-15)  # v = the last step
+
+
 poses = st.tuples(st.floats(-2, 2), st.floats(-2, 2), st.floats(-6, 6))
 
 
@@ -152,6 +176,21 @@ def test_body_form_target_and_compose_are_inverse(q, q_next):
     q, q_next = np.array(q), np.array(q_next)
     raw = posture.BODY.raw_target(q, q_next)
     np.testing.assert_allclose(posture.BODY.compose(q, raw), q_next, atol=1e-12)
+
+
+@pytest.mark.parametrize("form", posture.FORMS.values(), ids=str)
+def test_a_pose_error_is_its_output_error(form):
+    # Form.compose is a rotation and a shift of the output, so the one-step MSE (4.10) the series-parallel
+    # epochs record from their outputs (posture.output_mse) is the predicted poses' MSE.
+    model = random_model(form)
+    rng = np.random.default_rng(7)
+    q = rng.uniform(-2, 2, (50, 3)) * [1, 1, 3]
+    q_next = q + rng.normal(0, 0.1, (50, 3))
+    outputs = rng.normal(0, 1, (50, 3))
+    targets = jax.vmap(form.raw_target)(q, q_next)
+    poses = jax.vmap(form.compose)(q, outputs * model.out_std + model.out_mean)
+    expected = np.mean(np.sum((np.asarray(poses) - q_next) ** 2, axis=-1))
+    assert float(posture.output_mse(model, outputs, targets)) == pytest.approx(expected, rel=1e-12)
 
 
 def test_body_inputs_estimate_the_mean_speeds():
@@ -219,6 +258,31 @@ def test_excitation_is_seeded_and_bounded():
     assert 1.0 < np.max(np.abs(wide.states[:, 3])) < 1.8 and np.max(np.abs(wide.states[:, 4])) < 2.6
     assert np.max(np.hypot(wide.states[:, 0], wide.states[:, 1])) < 8.0  # radius 4 m, overshot at 1.5 m/s
     assert set(np.unique(np.abs(excite(PLANT, 50, ExcitationSettings(kind="prbs"), 1).torques))) == {0.005}
+
+
+def test_the_compiled_excitation_is_the_speed_loop_sample_by_sample():
+    # excite's one compiled run against the law of docs/thesis.md D19 written out with the plant's own
+    # step: the set-points' speed loop, the dither, the turn back beyond the radius, the torque clip.
+    settings = ExcitationSettings(radius=0.3, gain=0.8)
+    samples = 1010  # past one RUN_CHUNK, so the run is resumed from its state
+    data = excite(PLANT, samples, settings, seed=3)
+    rng = np.random.default_rng(3)
+    levels = [excitation._levels(rng, samples, settings.hold, lambda lo=lo, hi=hi: rng.uniform(lo, hi))
+              for lo, hi in ((-0.45, 1.5), (-2.0, 2.0))]  # fmt: skip
+    dither = rng.standard_normal((samples, 2)) * settings.dither
+    np.testing.assert_array_equal(data.states[0], PLANT.initial_state([0.0, 0.0, 0.0]))
+    limit, turned = PLANT.robot.max_torque, 0
+    for k in range(samples):
+        s = data.states[k]
+        w_target = levels[1][k]
+        if np.hypot(s[0], s[1]) > settings.radius:
+            turned += 1
+            w_target = settings.max_turn * np.clip(wrap_angle(np.arctan2(-s[1], -s[0]) - s[2]), -1.0, 1.0)
+        change = settings.gain * (np.array([levels[0][k], w_target]) - s[3:]) + dither[k]
+        tau = np.clip(inverse_dynamics(change, PLANT.robot, PLANT.sample_time), -limit, limit)
+        np.testing.assert_allclose(data.torques[k], tau, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(data.states[k + 1], PLANT.step(s, tau, k * PLANT.sample_time), rtol=1e-9, atol=1e-12)
+    assert turned > 100 and data.torques.shape == (samples, 2) and data.states.shape == (samples + 1, 5)
 
 
 def test_training_learns_and_is_deterministic(trained):
@@ -443,3 +507,25 @@ def test_a_batched_parallel_update_sums_its_windows_gradients():
     np.testing.assert_allclose(flat(padded), p0 - 0.01 * g[0], rtol=1e-12, atol=1e-15)
     assert float(mse_padded) == pytest.approx(float(epoch([[2]], [[1]], 0.01)[2]), rel=1e-12)
     assert float(mse) > 0
+    moving = jax.tree.map(lambda a: jnp.full_like(a, 0.01), model.params)  # momentum under way
+    rows, keep = jnp.asarray([[2], [0]]), jnp.asarray([[1.0], [0.0]])
+    one = window_epoch(posture.BODY, 0.5, 3, model, moving, data, states, rows[:1], keep[:1], weights, 0.01, 0.9)
+    both = window_epoch(posture.BODY, 0.5, 3, model, moving, data, states, rows, keep, weights, 0.01, 0.9)
+    for a, b in zip(jax.tree.leaves(one[:2]), jax.tree.leaves(both[:2]), strict=True):
+        np.testing.assert_array_equal(a, b)  # a row of padding alone moves nothing, momentum included
+
+
+STRIDES = [(5996, 16, 1), (5996, 16, 2), (5996, 16, 3), (103, 1, 2), (40, 5, 7)]
+
+
+@pytest.mark.parametrize(("count", "batch", "stride"), STRIDES)
+def test_strided_epochs_see_every_window_once_in_turn(count, batch, stride):
+    # identifier.parallel_stride: `stride` epochs in turn train on every window once, in plans of one shape
+    # whose rows span the samples of a row of `batch` consecutive windows.
+    plans = epoch_plans(count + 4, 5, batch, stride)
+    assert len(plans) == stride and len({rows.shape for rows, _ in plans}) == 1
+    seen = np.concatenate([rows[mask > 0] for rows, mask in plans])
+    np.testing.assert_array_equal(np.sort(seen), np.arange(count))
+    for rows, mask in plans:
+        real = rows[mask > 0]
+        assert np.all(np.diff(real) == stride) and rows.shape[1] == -(-batch // stride)

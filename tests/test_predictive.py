@@ -31,6 +31,7 @@ SMALL = IdentifierSettings(
     gate=None,
     training="patterns",
     parallel_batch=1,  # Appendix D's per-pattern rule, on which these tests' bounds were measured
+    parallel_stride=1,
 )
 
 

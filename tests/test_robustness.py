@@ -243,7 +243,7 @@ KINDS = ["kanayama", "nmpc", "neural", "pid", "inverse-dynamics"]
 # robot (its limit on or off: the identifier of a limited robot is the unclipped one) and this table.
 FAST_IDENTIFIER = {
     "train_samples": 300, "test_samples": 100, "series_epochs": 40, "parallel_epochs": 10, "restarts": 1,
-    "restart_epochs": 5, "retrains": 0, "seed": 0, "parallel_batch": 1,
+    "restart_epochs": 5, "retrains": 0, "seed": 0, "parallel_batch": 1, "parallel_stride": 1,
 }  # fmt: skip
 span = st.floats(-2.0, 2.0)
 

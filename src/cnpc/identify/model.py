@@ -20,7 +20,7 @@ from pydantic import Field, ValidationError
 
 from cnpc._jax import float64, jax, jnp
 from cnpc.errors import CnpcError
-from cnpc.identify.patterns import Patterns
+from cnpc.identify.patterns import Patterns, features
 from cnpc.identify.settings import IdentifierSettings
 from cnpc.nn import posture
 from cnpc.nn.elman import ElmanParams, ElmanState, init_params, zero_state
@@ -183,9 +183,7 @@ def rollout_jit(form, ts, model, state, q_prev, q, tau_prev, taus) -> tuple[jnp.
 
 
 def _normalisation(form: posture.Form, patterns: Patterns, ts: float) -> tuple[np.ndarray, ...]:
-    arrays = patterns.device_arrays()
-    inputs = jax.vmap(lambda qp, q, tp, t: form.raw_inputs(qp, q, tp, t, ts))(*arrays[:4])
-    targets = jax.vmap(form.raw_target)(arrays[1], arrays[4])
+    inputs, targets = features(form, ts, patterns.device_arrays())
 
     def stats(x):
         x = np.asarray(x)

@@ -5,8 +5,11 @@ whole training sequence, back-propagating through that step only (as the
 thesis does; it diverges easily).  ``parallel = "windows"`` (the default)
 starts a free run of ``window`` samples (5, the controllers' horizon) from the
 measured history at every sample and back-propagates through the whole window,
-with a smaller learning rate.  Both back-track: an epoch that more than
-triples the error is undone and the rate halved.
+with a smaller learning rate, summing the gradients of ``parallel_batch``
+windows an update and, with ``parallel_stride`` k, training each epoch on
+every k-th window, the first one moving on by a sample each epoch
+(`epoch_plans`).  Both back-track: an epoch that more than triples the
+error is undone and the rate halved.
 """
 
 from __future__ import annotations
@@ -16,8 +19,8 @@ from functools import partial
 import numpy as np
 
 from cnpc._jax import jax, jnp
-from cnpc.identify.patterns import Patterns, pose_mse
-from cnpc.identify.series import Progress, annealed, series_pass, sgd, zeros_like
+from cnpc.identify.patterns import Patterns, features, pose_mse
+from cnpc.identify.series import Progress, annealed, series_states, sgd, zeros_like
 from cnpc.identify.settings import IdentifierSettings
 from cnpc.identify.validate import window_error, window_mse, window_speeds, window_starts
 from cnpc.nn import posture
@@ -33,7 +36,7 @@ def one_step_pose_loss(
     return 0.5 * jnp.sum(((pred - q_next) / posture.pose_scale(m)) ** 2), (pred, new_state)
 
 
-@partial(jax.jit, static_argnums=(0, 1))
+@partial(jax.jit, static_argnums=(0, 1, 6))  # momentum static: see `sgd`
 def thesis_parallel_epoch(form: posture.Form, ts: float, model, velocity, data, rate: float, momentum: float) -> tuple:
     """The thesis's parallel stage: a free run, one-step back-propagation at each sample."""
 
@@ -69,21 +72,39 @@ def window_weights(speeds: np.ndarray, slow_speed: float | None) -> np.ndarray:
     return w / np.mean(w)
 
 
-def batched(starts: np.ndarray, batch: int) -> tuple[np.ndarray, np.ndarray]:
-    """``starts`` in rows of ``batch`` (the last row padded with start 0) and each entry's weight, 1 or 0 (pad).
+def batched(starts: np.ndarray, batch: int, size: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """``starts`` in rows of ``batch`` and each entry's weight, 1 or 0 (padding, start 0).
+
+    The last row is padded, and with ``size`` the rows hold at least that many entries.
 
     >>> rows, mask = batched(np.arange(5), 2)
     >>> rows.tolist(), mask.tolist()
     ([[0, 1], [2, 3], [4, 0]], [[1.0, 1.0], [1.0, 1.0], [1.0, 0.0]])
+    >>> batched(np.arange(2), 1, size=3)[1].tolist()
+    [[1.0], [1.0], [0.0]]
     """
-    rows = -(-starts.size // batch)
+    rows = -(-max(starts.size, size) // batch)
     pad = rows * batch - starts.size
     padded = np.concatenate([starts, np.zeros(pad, dtype=starts.dtype)])
     mask = np.concatenate([np.ones(starts.size), np.zeros(pad)])
     return padded.reshape(rows, batch), mask.reshape(rows, batch)
 
 
-@partial(jax.jit, static_argnums=(0, 1, 2))
+def epoch_plans(count: int, window: int, batch: int, stride: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The `batched` window starts of ``stride`` epochs in turn (``identifier.parallel_stride``).
+
+    Epoch e trains on the windows at starts e mod stride, e mod stride + stride, …, in rows of
+    ⌈batch / stride⌉ (the same samples as a row of ``batch`` consecutive windows), every plan the same shape.
+
+    >>> [rows.tolist() for rows, _ in epoch_plans(9, 5, 4, 2)]
+    [[[0, 2], [4, 0]], [[1, 3], [0, 0]]]
+    """
+    starts = window_starts(count, window)
+    size = -(-starts.size // stride)
+    return [batched(starts[offset::stride], -(-batch // stride), size) for offset in range(stride)]
+
+
+@partial(jax.jit, static_argnums=(0, 1, 2, 11))  # momentum static: see `sgd`
 def window_epoch(
     form: posture.Form, ts: float, window: int, model, velocity, data, states, starts, mask, weights, rate, momentum
 ) -> tuple:
@@ -91,7 +112,8 @@ def window_epoch(
 
     ``starts`` is ``(updates, batch)`` (`batched`) and ``mask`` its weights (0 for padding): each update
     steps along the sum of its row's window gradients, so a row of one window is Appendix D's
-    per-pattern update and a row of ``batch`` approximates ``batch`` of them at the same rate.
+    per-pattern update and a row of ``batch`` approximates ``batch`` of them at the same rate.  A row
+    of padding alone leaves the weights and the momentum as they are.
     """
 
     def loss(params, s, keep):
@@ -107,8 +129,8 @@ def window_epoch(
     def body(carry, update):
         params, vel = carry
         (_, sq_err), grads = jax.value_and_grad(row_loss, has_aux=True)(params, *update)
-        params, vel = sgd(params, vel, grads, rate, momentum)
-        return (params, vel), sq_err
+        stepped = sgd(params, vel, grads, rate, momentum)
+        return jax.tree.map(partial(jnp.where, jnp.any(update[1] > 0)), stepped, (params, vel)), sq_err
 
     (params, velocity), errors = jax.lax.scan(body, (model.params, velocity), (starts, mask))
     return params, velocity, jnp.sum(errors) / (jnp.sum(mask) * window)
@@ -123,11 +145,14 @@ def train_parallel(
 ) -> tuple[posture.PostureModel, np.ndarray]:
     """The whole stage from the series-parallel ``model``; returns the model and the learning curve."""
     form, data = settings.posture_form, patterns.device_arrays()
+    inputs = features(form, ts, data).inputs
     curve: list[float] = []
     velocity = zeros_like(model.params)
-    rows, mask = (jnp.asarray(a) for a in batched(window_starts(patterns.count, settings.window),
-                                                   settings.parallel_batch))  # fmt: skip
-    weights = jnp.asarray(window_weights(window_speeds(patterns, ts, settings.window), settings.slow_speed))
+    stride = settings.parallel_stride
+    plans = [tuple(jnp.asarray(a) for a in plan)
+             for plan in epoch_plans(patterns.count, settings.window, settings.parallel_batch, stride)]  # fmt: skip
+    speeds = window_speeds(patterns, ts, settings.window)
+    weights = jnp.asarray(stride * window_weights(speeds, settings.slow_speed))
     epochs = settings.parallel_epochs if settings.parallel != "none" else 0
     # Backtracking: an epoch that more than triples the error is undone and the rate halved
     # (measured: without it, one seed in five blows up at the first epoch and never recovers).
@@ -139,9 +164,9 @@ def train_parallel(
         if settings.parallel == "thesis":
             params, velocity, mse = thesis_parallel_epoch(form, ts, model, velocity, data, rate, settings.momentum)
         else:
-            _, states = series_pass(form, ts, model, data)
+            states = series_states(model, inputs)
             params, velocity, mse = window_epoch(form, ts, settings.window, model, velocity, data, states,
-                                                 rows, mask, weights, rate, settings.momentum)  # fmt: skip
+                                                 *plans[epoch % stride], weights, rate, settings.momentum)  # fmt: skip
         mse = float(mse)
         curve.append(mse)
         if not np.isfinite(mse) or mse > 3.0 * best_mse:

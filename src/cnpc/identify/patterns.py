@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
+from typing import NamedTuple
 
 import numpy as np
 
-from cnpc._jax import jnp
+from cnpc._jax import jax, jnp
+from cnpc.nn import posture
 from cnpc.nn.excitation import Excitation
 
 
@@ -45,6 +48,29 @@ class Patterns:
     def count(self) -> int:
         """K, the number of patterns."""
         return int(self.q.shape[0])
+
+
+class Features(NamedTuple):
+    """What the network sees and must say at each pattern in series-parallel mode, before normalisation.
+
+    Both come from the measured data alone, so a training computes them once (`features`) rather than in
+    every epoch: the body form's inputs and target take two sines and two cosines a pattern, which XLA's
+    CPU backend evaluates slowly in float64 (the parallel stage's forward pass 5.8 → 1.7 ms on the default set;
+    docs/thesis.md, D18c).
+    """
+
+    inputs: jnp.ndarray
+    """``(K, ni)``: G(k), `cnpc.nn.posture.Form.raw_inputs`."""
+    targets: jnp.ndarray
+    """``(K, 3)``: `cnpc.nn.posture.Form.raw_target`."""
+
+
+@partial(jax.jit, static_argnums=(0, 1))
+def features(form: posture.Form, ts: float, data: tuple) -> Features:
+    """The `Features` of the patterns ``data`` (`Patterns.device_arrays`) for ``form`` at sample time ``ts``."""
+    q_prev, q, tau_prev, tau, q_next = data
+    inputs = jax.vmap(lambda qp, qk, tp, t: form.raw_inputs(qp, qk, tp, t, ts))(q_prev, q, tau_prev, tau)
+    return Features(inputs, jax.vmap(form.raw_target)(q, q_next))
 
 
 def pose_mse(pred: jnp.ndarray, true: jnp.ndarray) -> jnp.ndarray:

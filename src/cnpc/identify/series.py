@@ -15,10 +15,10 @@ import numpy as np
 
 from cnpc._jax import jax, jnp
 from cnpc.identify.model import initial_model
-from cnpc.identify.patterns import Patterns, pose_mse
+from cnpc.identify.patterns import Features, Patterns, features
 from cnpc.identify.settings import IdentifierSettings
 from cnpc.nn import posture
-from cnpc.nn.elman import ElmanParams, zero_state
+from cnpc.nn.elman import ElmanParams, ElmanState, zero_state
 
 Progress = Callable[[str, int, int, float], None]
 
@@ -33,7 +33,15 @@ by 1 / 4 / 8: the update's gradient is larger than a forward step, so fewer fit 
 def sgd(
     params: ElmanParams, velocity: ElmanParams, grads: ElmanParams, rate: float, momentum: float
 ) -> tuple[ElmanParams, ElmanParams]:
-    """One (momentum) gradient step on every weight: ``v ← μ v − η g``, ``w ← w + v``."""
+    """One (momentum) gradient step on every weight: ``v ← μ v − η g``, ``w ← w + v``.
+
+    ``momentum`` is a number known when tracing (the epochs take it as a static argument): at 0, the
+    default, the step is ``w ← w − η g`` and ``velocity`` comes back as it went in, unused.  Leaving the
+    velocity out of the program made a series-parallel epoch a quarter faster (6.5 → 4.6–4.8 ms on
+    the default set; docs/thesis.md, D18c), for the same weights to 2e-13 after a whole training.
+    """
+    if momentum == 0:
+        return jax.tree.map(lambda p, g: p - rate * g, params, grads), velocity
     velocity = jax.tree.map(lambda v, g: momentum * v - rate * g, velocity, grads)
     return jax.tree.map(lambda p, v: p + v, params, velocity), velocity
 
@@ -43,42 +51,55 @@ def annealed(rate: float, decay: float, epoch: int, epochs: int) -> float:
     return rate * decay ** (epoch / max(epochs - 1, 1))
 
 
+def _cells(model: posture.PostureModel, inputs: jnp.ndarray) -> tuple:
+    """The cell along the inputs G(k) before normalisation ``(K, ni)``: outputs O(k) and the state before each."""
+
+    def body(state, g):
+        out, new_state, _ = posture.cell(model, state, g)
+        return new_state, (out, state)
+
+    _, (outputs, states) = jax.lax.scan(body, zero_state(model.alpha.shape[0]), inputs, unroll=posture.UNROLL)
+    return outputs, states
+
+
 @partial(jax.jit, static_argnums=(0, 1))
 def series_pass(form: posture.Form, ts: float, model: posture.PostureModel, data: tuple) -> tuple:
     """Series-parallel forward pass: one-step predictions and the state before each pattern."""
-
-    def body(state, pattern):
-        q_prev, q, tau_prev, tau, _ = pattern
-        pred, new_state, _ = posture.step(form, ts, model, state, q_prev, q, tau_prev, tau)
-        return new_state, (pred, state)
-
-    nh = model.alpha.shape[0]
-    _, (preds, states) = jax.lax.scan(body, zero_state(nh), data, unroll=posture.UNROLL)
-    return preds, states
+    outputs, states = _cells(model, features(form, ts, data).inputs)
+    return jax.vmap(form.compose)(data[1], outputs * model.out_std + model.out_mean), states
 
 
-@partial(jax.jit, static_argnums=(0, 1))
-def series_epoch(form: posture.Form, ts: float, model, velocity, data, rate: float, momentum: float) -> tuple:
-    """One epoch of Appendix D: per-pattern updates in order, the recurrent state carried along."""
+@jax.jit
+def series_states(model: posture.PostureModel, inputs: jnp.ndarray) -> ElmanState:
+    """The recurrent state before each pattern of a series-parallel pass on `Features.inputs` ``(K, ni)``."""
+    return _cells(model, inputs)[1]
+
+
+@partial(jax.jit, static_argnames="momentum")
+def series_epoch(model: posture.PostureModel, velocity, data: Features, rate: float, momentum: float) -> tuple:
+    """One epoch of Appendix D on the patterns' `Features`: per-pattern updates in order, the state carried along.
+
+    Returns the weights, the momentum and the MSE (4.10) of the epoch's one-step predictions, each made
+    before its pattern's update.
+    """
 
     def loss(params, state, pattern):
-        q_prev, q, tau_prev, tau, q_next = pattern
+        g, target = pattern
         m = model._replace(params=params)
-        out, new_state, _ = posture.normalised_output(form, ts, m, state, q_prev, q, tau_prev, tau)
-        err = out - (form.raw_target(q, q_next) - m.out_mean) / m.out_std
-        pred = form.compose(q, out * m.out_std + m.out_mean)
-        return 0.5 * jnp.sum(err**2), (new_state, pred)
+        out, new_state, _ = posture.cell(m, state, g)
+        err = out - (target - m.out_mean) / m.out_std
+        return 0.5 * jnp.sum(err**2), (new_state, out)
 
     def body(carry, pattern):
         params, vel, state = carry
-        (_, (new_state, pred)), grads = jax.value_and_grad(loss, has_aux=True)(params, state, pattern)
+        (_, (new_state, out)), grads = jax.value_and_grad(loss, has_aux=True)(params, state, pattern)
         params, vel = sgd(params, vel, grads, rate, momentum)
-        return (params, vel, jax.lax.stop_gradient(new_state)), pred
+        return (params, vel, jax.lax.stop_gradient(new_state)), out
 
     nh = model.alpha.shape[0]
     init = (model.params, velocity, zero_state(nh))
-    (params, velocity, _), preds = jax.lax.scan(body, init, data, unroll=EPOCH_UNROLL)
-    return params, velocity, pose_mse(preds, data[4])
+    (params, velocity, _), outputs = jax.lax.scan(body, init, tuple(data), unroll=EPOCH_UNROLL)
+    return params, velocity, posture.output_mse(model, outputs, data.targets)
 
 
 def zeros_like(params: ElmanParams) -> ElmanParams:
@@ -94,21 +115,21 @@ def best_draw(settings: IdentifierSettings, patterns: Patterns, ts: float, seed:
     """
     if settings.restarts == 1:
         return 0
-    form, data = settings.posture_form, patterns.device_arrays()
+    data = features(settings.posture_form, ts, patterns.device_arrays())
     draws = [initial_model(settings, patterns, ts, seed, draw) for draw in range(settings.restarts)]
     models = jax.tree.map(lambda *a: jnp.stack(a), *draws)
     velocity = zeros_like(models.params)
     for _ in range(settings.restart_epochs):
-        params, velocity, mse = _draws_epoch(form, ts, models, velocity, data, settings.rate, settings.momentum)
+        params, velocity, mse = _draws_epoch(models, velocity, data, settings.rate, settings.momentum)
         models = models._replace(params=params)
     scores = np.asarray(mse)
     return int(np.argmin(np.where(np.isfinite(scores), scores, np.inf)))
 
 
-@partial(jax.jit, static_argnums=(0, 1))
-def _draws_epoch(form: posture.Form, ts: float, models, velocity, data, rate: float, momentum: float) -> tuple:
+@partial(jax.jit, static_argnames="momentum")
+def _draws_epoch(models, velocity, data: Features, rate: float, momentum: float) -> tuple:
     """`series_epoch` of every draw at once (the leading axis of ``models`` and ``velocity``)."""
-    return jax.vmap(lambda m, v: series_epoch(form, ts, m, v, data, rate, momentum))(models, velocity)
+    return jax.vmap(lambda m, v: series_epoch(m, v, data, rate, momentum))(models, velocity)
 
 
 def train_series(
@@ -118,14 +139,14 @@ def train_series(
 
     Returns the model, the draw it started from and the learning curve (MSE 4.10 per epoch).
     """
-    form, data = settings.posture_form, patterns.device_arrays()
+    data = features(settings.posture_form, ts, patterns.device_arrays())
     draw = best_draw(settings, patterns, ts, seed)
     model = initial_model(settings, patterns, ts, seed, draw)
     velocity = zeros_like(model.params)
     curve: list[float] = []
     for epoch in range(settings.series_epochs):
         rate = annealed(settings.rate, settings.rate_decay, epoch, settings.series_epochs)
-        params, velocity, mse = series_epoch(form, ts, model, velocity, data, rate, settings.momentum)
+        params, velocity, mse = series_epoch(model, velocity, data, rate, settings.momentum)
         model = model._replace(params=params)
         curve.append(float(mse))
         if progress:

@@ -89,6 +89,16 @@ class IdentifierSettings(Settings):
         most 1000.  16 by default: the stage's epochs cost a third as much,
         and over seeds 0–9 the predictive loops on it track as on the
         per-pattern rule's identifiers (docs/thesis.md, D18b).
+    parallel_stride : int
+        Each epoch of ``parallel = "windows"`` trains on every this-many-th
+        window, the first one moving on by a sample each epoch, so that
+        ``parallel_stride`` epochs see every window once; each window's
+        gradient weighs ``parallel_stride``, and an update sums
+        ⌈parallel_batch / parallel_stride⌉ of them, so that it spans the
+        same samples as before (1: every window, every epoch), at most 100.
+        2 by default: the stage's epochs cost about half as much, and over
+        seeds 0–9 the identifiers pass the same gates and the predictive
+        loops on them track as on every window's (docs/thesis.md, D18c).
     slow_speed : float, optional
         v₀ of the parallel stage's window weights ``1/(1 + (v/v₀)²)``, m/s
         (0.6; None: unweighted), so that slow windows are not drowned by the
@@ -129,6 +139,7 @@ class IdentifierSettings(Settings):
     parallel_mse: float = Field(0.0, ge=0)
     parallel_learning_rate: float | None = Field(None, ge=1e-9, le=10)
     parallel_batch: int = Field(16, ge=1, le=1000)
+    parallel_stride: int = Field(2, ge=1, le=100)
     slow_speed: float | None = Field(0.6, ge=1e-3, le=100)
     window: int = Field(5, ge=1, le=MAX_WINDOW)
     train_samples: int = Field(6000, ge=10, le=MAX_SAMPLES)

@@ -16,6 +16,7 @@ signal on each wheel's torque (random levels held for random durations) and
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -23,8 +24,9 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import Field, model_validator
 
+from cnpc._jax import float64, jax, jnp
 from cnpc.geometry import wrap_angle
-from cnpc.robot import Plant, inverse_dynamics
+from cnpc.robot import Plant, PlantError, RobotParams, inverse_dynamics
 from cnpc.settings import Settings
 
 
@@ -115,8 +117,12 @@ def _levels(rng: np.random.Generator, samples: int, hold: tuple[int, int], draw:
     return np.array(out[:samples])
 
 
+@float64
 def excite(plant: Plant, samples: int, settings: ExcitationSettings, seed: int) -> Excitation:
     """Drive ``plant`` from rest at the origin with the excitation ``settings`` describe.
+
+    The random draws come first (the set-point levels and the dither, or the open-loop torques); the
+    run itself is one compiled loop over the samples (`_run`).
 
     Parameters
     ----------
@@ -131,32 +137,68 @@ def excite(plant: Plant, samples: int, settings: ExcitationSettings, seed: int) 
     Returns
     -------
     Excitation
+
+    Raises
+    ------
+    PlantError
+        If the plant's state overflowed.
     """
     rng = np.random.default_rng(seed)
-    robot, ts = plant.robot, plant.sample_time
-    limit = robot.max_torque
-    states = np.empty((samples + 1, 5))
-    torques = np.empty((samples, 2))
-    states[0] = plant.initial_state([0.0, 0.0, 0.0])
     if settings.kind == "setpoints":
         v_set = _levels(rng, samples, settings.hold, lambda: rng.uniform(-0.3 * settings.max_speed, settings.max_speed))
         w_set = _levels(rng, samples, settings.hold, lambda: rng.uniform(-settings.max_turn, settings.max_turn))
+        drawn = np.column_stack([v_set, w_set, rng.standard_normal((samples, 2)) * np.asarray(settings.dither)])
     else:
         amp = settings.amplitude
         draw = (lambda: rng.uniform(-amp, amp, 2)) if settings.kind == "aprbs" else (lambda: rng.choice([-amp, amp], 2))
-        open_loop = _levels(rng, samples, settings.hold, draw)
-    for k in range(samples):
-        s = states[k]
-        if settings.kind == "setpoints":
-            w_target = w_set[k]
-            if np.hypot(s[0], s[1]) > settings.radius:  # turn back towards the start
-                bearing = wrap_angle(np.arctan2(-s[1], -s[0]) - s[2])
-                w_target = settings.max_turn * float(np.clip(bearing, -1.0, 1.0))
-            dv = settings.gain * (v_set[k] - s[3]) + rng.normal(0.0, settings.dither[0])
-            dw = settings.gain * (w_target - s[4]) + rng.normal(0.0, settings.dither[1])
-            tau = np.clip(inverse_dynamics(np.array([dv, dw]), robot, ts), -limit, limit)
-        else:
-            tau = np.clip(open_loop[k], -limit, limit)
-        torques[k] = tau
-        states[k + 1] = plant.step(s, tau, k * ts)
-    return Excitation(torques, states, ts)
+        drawn = np.column_stack([_levels(rng, samples, settings.hold, draw), np.zeros((samples, 2))])
+    run = _run(plant.jax_step, plant.robot, plant.sample_time, settings.kind == "setpoints", settings.gain,
+               settings.radius, settings.max_turn)  # fmt: skip
+    state = jnp.asarray(plant.initial_state([0.0, 0.0, 0.0]))
+    chunks = -(-samples // RUN_CHUNK)
+    padded = np.zeros((chunks * RUN_CHUNK, 4))
+    padded[:samples] = drawn
+    states, torques = [np.asarray(state)[None]], []
+    for c in range(chunks):
+        state, (new_states, taus) = run(state, c * RUN_CHUNK, jnp.asarray(padded[c * RUN_CHUNK : (c + 1) * RUN_CHUNK]))
+        states.append(np.asarray(new_states))
+        torques.append(np.asarray(taus))
+    data = Excitation(np.concatenate(torques)[:samples], np.concatenate(states)[: samples + 1], plant.sample_time)
+    if not np.all(np.isfinite(data.states)):
+        raise PlantError(f"the excitation's plant state overflowed (seed {seed}): lower the excitation's speeds")
+    return data
+
+
+RUN_CHUNK = 1000
+"""Samples of the excitation a call of its compiled loop runs: one program serves every length."""
+
+
+@functools.lru_cache(maxsize=16)
+def _run(step: Callable, robot: RobotParams, ts: float, closed: bool, gain: float, radius: float, turn: float) -> Any:
+    """The compiled excitation loop ``(state, k0, drawn (n, 4)) -> (state, (states (n, 5), torques (n, 2)))``.
+
+    ``drawn[k]`` holds ``[v*, ω*, dither_v, dither_ω]`` (``closed``: the speed loop of the module
+    docstring) or ``[τ_R, τ_L, 0, 0]`` (open loop); sample k's torques are clipped to ±max_torque and
+    held over [k Ts, (k + 1) Ts).
+    """
+    limit = robot.max_torque
+
+    def torques(s: jnp.ndarray, row: jnp.ndarray) -> jnp.ndarray:
+        if not closed:
+            return row[:2]
+        bearing = wrap_angle(jnp.arctan2(-s[1], -s[0]) - s[2], jnp)  # beyond the radius: turn back
+        w_target = jnp.where(jnp.hypot(s[0], s[1]) > radius, turn * jnp.clip(bearing, -1.0, 1.0), row[1])
+        change = jnp.stack([gain * (row[0] - s[3]) + row[2], gain * (w_target - s[4]) + row[3]])
+        return inverse_dynamics(change, robot, ts, jnp)
+
+    def body(s: jnp.ndarray, inputs: tuple) -> tuple:
+        k, row = inputs
+        tau = jnp.clip(torques(s, row), -limit, limit)
+        s = step(s, tau, k * ts)
+        return s, (s, tau)
+
+    @jax.jit
+    def run(state: jnp.ndarray, k0: int, drawn: jnp.ndarray) -> tuple:
+        return jax.lax.scan(body, state, (k0 + jnp.arange(drawn.shape[0]), drawn))
+
+    return run

@@ -99,7 +99,12 @@ class Form(ABC):
 
     @abstractmethod
     def compose(self, q: Any, raw_out: Any, xp: Any = jnp) -> Any:
-        """The predicted pose q_m(k+1) from q(k) and the denormalised output ``(3,)``."""
+        """The predicted pose q_m(k+1) from q(k) and the denormalised output ``(3,)``.
+
+        Every form's ``compose(q, ·)`` is a rotation and a shift of the output, and
+        ``compose(q, raw_target(q, q_next)) = q_next``, so a predicted pose's squared error equals its
+        output's, ``‖compose(q, o) − q_next‖² = ‖o − raw_target(q, q_next)‖²`` (`output_mse` uses it).
+        """
 
     @abstractmethod
     def output_jacobian(self, q: Any, xp: Any = jnp) -> Any:
@@ -158,8 +163,23 @@ def normalised_output(
     tau: jnp.ndarray,
 ) -> tuple[jnp.ndarray, ElmanState, jnp.ndarray]:
     """The cell on the normalised inputs: normalised output O(k), next recurrent state, hidden net inputs."""
-    g = (form.raw_inputs(q_prev, q, tau_prev, tau, ts) - model.in_mean) / model.in_std
+    return cell(model, state, form.raw_inputs(q_prev, q, tau_prev, tau, ts))
+
+
+def cell(
+    model: PostureModel, state: ElmanState, raw_inputs: jnp.ndarray
+) -> tuple[jnp.ndarray, ElmanState, jnp.ndarray]:
+    """`normalised_output` from the input vector G(k) before normalisation, ``(ni,)``."""
+    g = (raw_inputs - model.in_mean) / model.in_std
     return elman_step(model.params, model.alpha, model.beta, g, state)
+
+
+def output_mse(model: PostureModel, outputs: jnp.ndarray, raw_targets: jnp.ndarray) -> jnp.ndarray:
+    """(4.10) of one-step predictions from their normalised outputs ``(K, 3)`` and raw targets ``(K, 3)``.
+
+    Equal to the poses' MSE without composing them (`Form.compose`), m² + rad².
+    """
+    return jnp.mean(jnp.sum((outputs * model.out_std + model.out_mean - raw_targets) ** 2, axis=-1))
 
 
 def step(
