@@ -26,6 +26,10 @@ VALIDATORS = {"field_validator", "model_validator"}
 
 TRIPS = {  # a validator's (file, function) → an override that trips it, and a word of its one-line message
     ("cnpc/identify/settings.py", "_window_fits"): (["identifier.test_samples=10", "identifier.window=6"], "window"),
+    ("cnpc/identify/settings.py", "_stride_fits"): (
+        ["identifier.train_samples=20", "identifier.test_samples=20", "identifier.parallel_stride=17"],
+        "parallel_stride",
+    ),
     ("cnpc/nn/excitation.py", "_hold_range"): (["identifier.excitation.hold=[6, 2]"], "hold"),
     ("cnpc/geometry.py", "_one_shape"): (["obstacles=[{center = [0.5, 0.0]}]"], "size"),
     ("cnpc/trajectory.py", "_turns"): (["trajectory.kind=circle", "trajectory.angular_rate=0"], "angular_rate"),

@@ -84,6 +84,17 @@ IDENTIFY = [
     (["--set", "identifier.seed=18446744073709551616"], "identifier.seed"),
     (["--set", "identifier.window=50", "--set", "identifier.test_samples=50"], "identifier: window"),
     (["--set", "identifier.learning_rate=1e6"], "identifier.learning_rate"),
+    (
+        [
+            "--set",
+            "identifier.train_samples=20",
+            "--set",
+            "identifier.test_samples=20",
+            "--set",
+            "identifier.parallel_stride=17",
+        ],
+        "identifier: parallel_stride",
+    ),
 ]
 
 

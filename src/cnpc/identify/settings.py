@@ -159,6 +159,16 @@ class IdentifierSettings(Settings):
             )
         return self
 
+    @model_validator(mode="after")
+    def _stride_fits(self) -> IdentifierSettings:
+        windows = self.train_samples - self.window + 1
+        if self.parallel_stride > windows:
+            raise ValueError(
+                f"parallel_stride ({self.parallel_stride}) must be at most the training set's free-run windows "
+                f"({windows} = train_samples - window + 1), or an epoch would train on none"
+            )
+        return self
+
     @property
     def posture_form(self) -> posture.Form:
         """The form object named by ``form``."""
