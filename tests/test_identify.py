@@ -24,7 +24,7 @@ from cnpc.identify import (
 )
 from cnpc.identify.batch import _flatten, _unflatten, levenberg_marquardt
 from cnpc.identify.parallel import epoch_plans, window_epoch, window_weights
-from cnpc.identify.patterns import features
+from cnpc.identify.patterns import features, pose_mse
 from cnpc.identify.series import series_epoch, series_pass
 from cnpc.identify.validate import window_speeds
 from cnpc.nn import excitation, posture
@@ -181,7 +181,7 @@ def test_body_form_target_and_compose_are_inverse(q, q_next):
 @pytest.mark.parametrize("form", posture.FORMS.values(), ids=str)
 def test_a_pose_error_is_its_output_error(form):
     # Form.compose is a rotation and a shift of the output, so the one-step MSE (4.10) the series-parallel
-    # epochs record from their outputs (posture.output_mse) is the predicted poses' MSE.
+    # epochs record from their denormalised outputs and raw targets (series_epoch) is the predicted poses' MSE.
     model = random_model(form)
     rng = np.random.default_rng(7)
     q = rng.uniform(-2, 2, (50, 3)) * [1, 1, 3]
@@ -190,7 +190,8 @@ def test_a_pose_error_is_its_output_error(form):
     targets = jax.vmap(form.raw_target)(q, q_next)
     poses = jax.vmap(form.compose)(q, outputs * model.out_std + model.out_mean)
     expected = np.mean(np.sum((np.asarray(poses) - q_next) ** 2, axis=-1))
-    assert float(posture.output_mse(model, outputs, targets)) == pytest.approx(expected, rel=1e-12)
+    recorded = pose_mse(outputs * model.out_std + model.out_mean, targets)
+    assert float(recorded) == pytest.approx(expected, rel=1e-12)
 
 
 def test_body_inputs_estimate_the_mean_speeds():

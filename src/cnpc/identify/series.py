@@ -15,7 +15,7 @@ import numpy as np
 
 from cnpc._jax import jax, jnp
 from cnpc.identify.model import initial_model
-from cnpc.identify.patterns import Features, Patterns, features
+from cnpc.identify.patterns import Features, Patterns, features, pose_mse
 from cnpc.identify.settings import IdentifierSettings
 from cnpc.nn import posture
 from cnpc.nn.elman import ElmanParams, ElmanState, zero_state
@@ -99,7 +99,7 @@ def series_epoch(model: posture.PostureModel, velocity, data: Features, rate: fl
     nh = model.alpha.shape[0]
     init = (model.params, velocity, zero_state(nh))
     (params, velocity, _), outputs = jax.lax.scan(body, init, tuple(data), unroll=EPOCH_UNROLL)
-    return params, velocity, posture.output_mse(model, outputs, data.targets)
+    return params, velocity, pose_mse(outputs * model.out_std + model.out_mean, data.targets)  # see Form.compose
 
 
 def zeros_like(params: ElmanParams) -> ElmanParams:

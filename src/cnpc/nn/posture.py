@@ -103,7 +103,8 @@ class Form(ABC):
 
         Every form's ``compose(q, ·)`` is a rotation and a shift of the output, and
         ``compose(q, raw_target(q, q_next)) = q_next``, so a predicted pose's squared error equals its
-        output's, ``‖compose(q, o) − q_next‖² = ‖o − raw_target(q, q_next)‖²`` (`output_mse` uses it).
+        output's, ``‖compose(q, o) − q_next‖² = ‖o − raw_target(q, q_next)‖²``
+        (`cnpc.identify.series.series_epoch` records its MSE so).
         """
 
     @abstractmethod
@@ -172,14 +173,6 @@ def cell(
     """`normalised_output` from the input vector G(k) before normalisation, ``(ni,)``."""
     g = (raw_inputs - model.in_mean) / model.in_std
     return elman_step(model.params, model.alpha, model.beta, g, state)
-
-
-def output_mse(model: PostureModel, outputs: jnp.ndarray, raw_targets: jnp.ndarray) -> jnp.ndarray:
-    """(4.10) of one-step predictions from their normalised outputs ``(K, 3)`` and raw targets ``(K, 3)``.
-
-    Equal to the poses' MSE without composing them (`Form.compose`), m² + rad².
-    """
-    return jnp.mean(jnp.sum((outputs * model.out_std + model.out_mean - raw_targets) ** 2, axis=-1))
 
 
 def step(
