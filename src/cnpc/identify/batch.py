@@ -41,8 +41,8 @@ import numpy as np
 from cnpc._jax import jax, jnp
 from cnpc.identify.model import initial_model
 from cnpc.identify.parallel import window_weights
-from cnpc.identify.patterns import Patterns, pose_mse
-from cnpc.identify.series import Progress, series_pass
+from cnpc.identify.patterns import Patterns, features, pose_mse
+from cnpc.identify.series import Progress, output_error, series_pass
 from cnpc.identify.settings import IdentifierSettings
 from cnpc.identify.validate import window_error, window_speeds, window_starts
 from cnpc.nn import posture
@@ -65,13 +65,6 @@ def _unflatten(flat: jnp.ndarray, shapes: tuple[tuple[int, ...], ...]) -> ElmanP
     return ElmanParams(*(flat[a:b].reshape(shape) for a, b, shape in zip(sizes[:-1], sizes[1:], shapes, strict=True)))
 
 
-def _series_residual(form: posture.Form, ts: float, model: posture.PostureModel, state, pattern) -> jnp.ndarray:
-    """One pattern's normalised output error (3,) with its recurrent state given."""
-    q_prev, q, tau_prev, tau, q_next = pattern
-    out, _, _ = posture.normalised_output(form, ts, model, state, q_prev, q, tau_prev, tau)
-    return out - (form.raw_target(q, q_next) - model.out_mean) / model.out_std
-
-
 def _window_residual(err: jnp.ndarray, model: posture.PostureModel, weight: jnp.ndarray) -> jnp.ndarray:
     """A window's residual rows (3 window,): its errors over `posture.pose_scale`, times √(w_s / N)."""
     return (jnp.sqrt(weight / err.shape[0]) * err / posture.pose_scale(model)).reshape(-1)
@@ -84,12 +77,13 @@ def _rows(stage: str, form, ts, window, model, flat, shapes, data, weights) -> t
     """
     m = model._replace(params=_unflatten(flat, shapes))
     preds, states = series_pass(form, ts, m, data)
+    fixed = features(form, ts, data)
 
     def rows(w, index):
         mw = model._replace(params=_unflatten(w, shapes))
         if stage == "series":
-            return _series_residual(form, ts, mw, jax.tree.map(lambda a: a[index], states),
-                                    jax.tree.map(lambda a: a[index], data))  # fmt: skip
+            state = jax.tree.map(lambda a: a[index], states)
+            return output_error(mw, state, fixed.inputs[index], fixed.targets[index])[0]
         return _window_residual(window_error(form, ts, window, mw, data, states, index), mw, weights[index])
 
     return rows, preds, states

@@ -75,6 +75,16 @@ def series_states(model: posture.PostureModel, inputs: jnp.ndarray) -> ElmanStat
     return _cells(model, inputs)[1]
 
 
+def output_error(model: posture.PostureModel, state: ElmanState, g: jnp.ndarray, target: jnp.ndarray) -> tuple:
+    """One pattern's normalised output error ``O(k) − (target − mean)/std`` (3,), the next state and O(k).
+
+    ``g`` and ``target`` are the pattern's `Features` rows; the error is what Appendix D's rule descends
+    (half its square) and what the LM stage's series-parallel residual is (`cnpc.identify.batch`).
+    """
+    out, new_state, _ = posture.cell(model, state, g)
+    return out - (target - model.out_mean) / model.out_std, new_state, out
+
+
 @partial(jax.jit, static_argnames="momentum")
 def series_epoch(model: posture.PostureModel, velocity, data: Features, rate: float, momentum: float) -> tuple:
     """One epoch of Appendix D on the patterns' `Features`: per-pattern updates in order, the state carried along.
@@ -84,10 +94,7 @@ def series_epoch(model: posture.PostureModel, velocity, data: Features, rate: fl
     """
 
     def loss(params, state, pattern):
-        g, target = pattern
-        m = model._replace(params=params)
-        out, new_state, _ = posture.cell(m, state, g)
-        err = out - (target - m.out_mean) / m.out_std
+        err, new_state, out = output_error(model._replace(params=params), state, *pattern)
         return 0.5 * jnp.sum(err**2), (new_state, out)
 
     def body(carry, pattern):
