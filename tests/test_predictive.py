@@ -464,6 +464,35 @@ def test_feedforward_recursion_fits_the_inverse_dynamics_of_a_circle(identifier)
     assert report["fit_cost"] < 1e-3
 
 
+@pytest.mark.parametrize("corners", [(), (5,)])
+def test_the_padded_training_problem_is_the_references_followed_by_zeros(corners):
+    """`feedforward._padded`: both stages' residuals on the padded arrays are those on the reference's own,
+    then zeros, so a reference trains the same problem whatever bucket it falls in (corners left out too)."""
+    from cnpc.control.predictor import make_predictor
+
+    ref = load_scenario({"trajectory": {"kind": "circle"}, "simulation": {"samples": 11}}).reference()
+    predictor, pparams = make_predictor("model", None, ROBOT, 0.5)
+    mean, std = feedforward.normalisation(ref.pose, ROBOT.max_torque)
+    params = feedforward.init_mlp(jax.random.PRNGKey(3), feedforward.N_INPUTS, 16, 2)
+    ff = feedforward.Feedforward(params, jnp.asarray(mean), jnp.asarray(std))
+    flat, unflat = feedforward._ravel(ff)
+    targets = feedforward.reference_torques(ref.v, ref.w, ROBOT, 0.5)
+    pose, padded_targets, weights = feedforward._padded(ref.pose, targets, corners)
+    assert pose.shape == (feedforward.BUCKET, 3) and np.array_equal(pose[: ref.samples], ref.pose)
+    own = np.stack([np.ones(ref.samples), feedforward.corner_weights(ref.samples, corners)], axis=1)
+    scale = jnp.asarray([0.05, 0.05, 0.1])
+    for stage in ("fit", "indirect"):
+
+        def residual(p, t, w, stage=stage):
+            function = feedforward._stage_residual(stage, predictor, pparams, unflat, jnp.asarray(p), jnp.asarray(t),
+                                                   jnp.asarray(w), scale, ROBOT, 0.5)  # fmt: skip
+            return np.asarray(function(flat))
+
+        short, long = residual(ref.pose, targets, own), residual(pose, padded_targets, weights)
+        np.testing.assert_allclose(long[: short.size], short, rtol=1e-13, atol=1e-15)
+        assert long.size > short.size and not long[short.size :].any()
+
+
 def identifier_predictor(identifier):
     from cnpc.control.predictor import make_predictor
 

@@ -133,6 +133,10 @@ def test_the_feedforward_training_runs_exported_programs_and_gives_the_plain_jit
     assert not traced and sorted((tmp_path / programs.FOLDER).iterdir()) == entries
     for other in (again, plain):
         assert all(np.array_equal(a, b) for a, b in zip(first[0], other[0], strict=True)) and first[1] == other[1]
+    monkeypatch.setattr(programs, "default_cache_dir", lambda: tmp_path)
+    ref = cnpc.load_scenario({"trajectory": {"kind": "circle"}, "simulation": {"samples": 15}}).reference()
+    train()  # another length in the same bucket of `feedforward.BUCKET`: the same programs, nothing new
+    assert sorted((tmp_path / programs.FOLDER).iterdir()) == entries
 
 
 def test_a_warm_run_compiles_no_program_but_the_exported_ones(default_identifier, tmp_path):

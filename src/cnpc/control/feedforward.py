@@ -27,7 +27,9 @@ recursion free to run away, measured on the square: E = 6·10⁴ against 0.1
 of the fit), and is then
 refined on E (stage 2); both stages are Levenberg–Marquardt on the weights
 (the thesis uses the delta rule; LM reaches its minimum in tens of
-iterations instead of thousands of epochs).  On-line (5.25–5.28), one
+iterations instead of thousands of epochs; the arrays padded, with weight 0, to
+a multiple of `BUCKET` samples, so references of similar lengths share one
+compiled training).  On-line (5.25–5.28), one
 gradient step on the current sample's term of E follows every sample, with
 rate ``online_rate`` (``online = "reference"``), or the thesis's step on the
 error between the measured and the identified pose (``online = "thesis"``).
@@ -208,6 +210,32 @@ def corner_weights(samples: int, corners: tuple[int, ...]) -> np.ndarray:
     return weight
 
 
+BUCKET = 16
+"""The off-line training pads its arrays to a multiple of this many samples (`_padded`)."""
+
+
+def _padded(pose: np.ndarray, targets: np.ndarray, corners: tuple[int, ...]) -> tuple[np.ndarray, ...]:
+    """Poses ``(K, 3)`` and torques ``(K, 2)`` repeated on to K_b, a multiple of `BUCKET`, and the samples'
+    weights in the two stages ``(K_b, 2)``: references of similar lengths share the compiled training.
+
+    Both stages are causal (a residual at k reads samples ≤ k + 1) and weigh every sample from K − 1 on
+    by 0, so the padded residuals are the reference's, then zeros.
+
+    >>> pose, weights = _padded(np.zeros((3, 3)), np.zeros((3, 2)), ())[::2]
+    >>> pose.shape, weights[:3].tolist(), float(weights[2:].sum())
+    ((16, 3), [[1.0, 1.0], [1.0, 1.0], [0.0, 0.0]], 0.0)
+    """
+    samples = pose.shape[0]
+    extra = -(-samples // BUCKET) * BUCKET - samples
+
+    def pad(a: np.ndarray) -> np.ndarray:
+        return np.concatenate([a, np.repeat(a[-1:], extra, axis=0)])
+
+    valid = (np.arange(samples + extra) < samples - 1).astype(float)
+    corner = np.concatenate([corner_weights(samples, corners), np.zeros(extra)])
+    return pad(pose), pad(targets), np.stack([valid, valid * corner], axis=1)
+
+
 CHUNK = 5
 """LM iterations per compiled call of the off-line training: between calls Python runs, so Ctrl-C is
 honoured within a few iterations even on a long reference (one XLA call cannot be interrupted)."""
@@ -219,30 +247,34 @@ def _ravel(ff0: Feedforward) -> tuple[jnp.ndarray, Any]:
     return flat, lambda x: ff0._replace(params=unravel(x))
 
 
-def _stage_residual(stage, predictor, pparams, unflat, pose, targets, weight, scale, robot, ts):
+def _stage_residual(stage, predictor, pparams, unflat, pose, targets, weights, scale, robot, ts):
+    """Stage ``stage``'s residual function of the flat weights; ``weights`` is `_padded`'s ``(K_b, 2)``."""
+
     def fit(flat):
         ff = unflat(flat)
-        return ((sequence(ff, pose, jnp.zeros(2)) - targets[:-1]) / ff.in_std[-1]).ravel()
+        error = (sequence(ff, pose, jnp.zeros(2)) - targets[:-1]) / ff.in_std[-1]
+        return (weights[:-1, :1] * error).ravel()
 
     def indirect(flat):
-        return indirect_residuals(predictor, pparams, unflat(flat), (pose, targets, weight), scale, robot, ts)
+        track = (pose, targets, weights[:, 1])
+        return indirect_residuals(predictor, pparams, unflat(flat), track, scale, robot, ts)
 
     return fit if stage == "fit" else indirect
 
 
-def _chunk(pparams, ff0, flat, damping, pose, targets, weight, scale, *, stage, predictor, robot, ts, iterations):
+def _chunk(pparams, ff0, flat, damping, pose, targets, weights, scale, *, stage, predictor, robot, ts, iterations):
     """``iterations`` LM iterations of ``stage`` from ``flat``: the weights and the damping after them."""
     _, unflat = _ravel(ff0)
-    residual = _stage_residual(stage, predictor, pparams, unflat, pose, targets, weight, scale, robot, ts)
+    residual = _stage_residual(stage, predictor, pparams, unflat, pose, targets, weights, scale, robot, ts)
     big = jnp.full_like(flat, 1e3)
     sol = levenberg_marquardt(residual, flat, -big, big, iterations, damping)
     return sol.p, sol.damping
 
 
-def _cost(pparams, ff0, flat, pose, targets, weight, scale, *, stage, predictor, robot, ts):
+def _cost(pparams, ff0, flat, pose, targets, weights, scale, *, stage, predictor, robot, ts):
     """½‖r‖² of ``stage`` at ``flat``."""
     _, unflat = _ravel(ff0)
-    r = _stage_residual(stage, predictor, pparams, unflat, pose, targets, weight, scale, robot, ts)(flat)
+    r = _stage_residual(stage, predictor, pparams, unflat, pose, targets, weights, scale, robot, ts)(flat)
     return 0.5 * r @ r
 
 
@@ -274,10 +306,10 @@ def _host_ravel(params: MlpParams) -> tuple[jnp.ndarray, Any]:
     return on_device(np.concatenate([leaf.ravel() for leaf in leaves])), unravel
 
 
-def _train(predictor, pparams, ff0, pose, targets, weight, scale, fit_iterations, indirect_iterations, robot, ts):
+def _train(predictor, pparams, ff0, pose, targets, weights, scale, fit_iterations, indirect_iterations, robot, ts):
     """Both stages, CHUNK iterations a compiled call: (network, fit cost, E before and after stage 2)."""
     flat, unravel = _host_ravel(ff0.params)
-    data = (pose, targets, weight, scale)
+    data = (pose, targets, weights, scale)
     costs = {}
     for stage, iterations in (("fit", fit_iterations), ("indirect", indirect_iterations)):
         fixed = {"stage": stage, "predictor": predictor, "robot": robot, "ts": ts}
@@ -334,20 +366,10 @@ def train_feedforward(
     seed = on_device(settings.seed)
     params = MlpParams(*_program(_initial_weights, (seed,), hidden=settings.hidden)(seed))
     ff0 = Feedforward(params, on_device(mean), on_device(std))
-    targets = on_device(reference_torques(v, w, robot, ts))
-    weight = corner_weights(pose.shape[0], corners)
+    padded, targets, weights = _padded(pose, reference_torques(v, w, robot, ts), corners)
+    data = (on_device(a) for a in (padded, targets, weights, scale))
     ff, fit_cost, before, after = _train(
-        predictor,
-        pparams,
-        ff0,
-        on_device(pose),
-        targets,
-        on_device(weight),
-        on_device(scale),
-        settings.fit_iterations,
-        settings.indirect_iterations,
-        robot,
-        ts,
+        predictor, pparams, ff0, *data, settings.fit_iterations, settings.indirect_iterations, robot, ts
     )
     return ff, {"fit_cost": float(fit_cost), "indirect_cost_before": float(before), "indirect_cost": float(after)}
 
