@@ -4,6 +4,7 @@ Usage::
 
     python benchmarks/cli_run.py [--rounds N] [SRC ...] [-- RUN ARGUMENTS ...]
     python benchmarks/cli_run.py /tmp/old/src src         # an older checkout's package beside this one
+    python benchmarks/cli_run.py --new-length /tmp/old/src src   # each round a run length not run before
 
 Each SRC is a folder holding the ``cnpc`` package (a checkout's ``src``); the command runs as
 ``python -m cnpc run --out TMP ARGUMENTS`` with that folder first on ``PYTHONPATH`` (default: the
@@ -11,7 +12,10 @@ installed cnpc alone).  One warm-up run per SRC fills the identifier, feedforwar
 then the trees take turns, ``--rounds`` times, so a noisy hour of a shared machine weighs on each alike,
 and the median of each tree and its ratio to the first are printed.  The runs keep Python's bytecode
 cache as a user's machine does (``PYTHONDONTWRITEBYTECODE`` is dropped from their environment: with it,
-every run compiles cnpc's sources again, 0.4 s here).
+every run compiles cnpc's sources again, 0.4 s here).  With ``--new-length`` round r runs
+``simulation.samples = 101 + r`` (the warm-up, the scenario's own length), so each round's reference is new
+to every cache keyed by it: what a run on a path of a few samples more costs (its feedforward network is
+trained in every round, in every tree).
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ def timed(src: str | None, arguments: list[str], out: Path) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=6)
+    parser.add_argument("--new-length", action="store_true", help="each round a run length not run before")
     parser.add_argument("trees", nargs="*", metavar="SRC")
     argv = sys.argv[1:]
     split = argv.index("--") if "--" in argv else len(argv)
@@ -53,9 +58,10 @@ def main() -> None:
         out = Path(tmp) / "out"
         for tree in trees:  # warm-up: caches, and this tree's exported loop
             timed(tree, arguments, out)
-        for _ in range(args.rounds):
+        for r in range(args.rounds):
+            length = ["--set", f"simulation.samples={101 + r}"] if args.new_length else []
             for tree in trees:
-                walls[tree].append(timed(tree, arguments, out))
+                walls[tree].append(timed(tree, [*arguments, *length], out))
     first = float(np.median(walls[trees[0]]))
     for tree, values in walls.items():
         median = float(np.median(values))
