@@ -470,7 +470,7 @@ def test_the_padded_training_problem_is_the_references_followed_by_zeros(corners
     then zeros, so a reference trains the same problem whatever bucket it falls in (corners left out too)."""
     from cnpc.control.predictor import make_predictor
 
-    ref = load_scenario({"trajectory": {"kind": "circle"}, "simulation": {"samples": 11}}).reference()
+    ref = load_scenario({"trajectory": {"kind": "circle"}, "simulation": {"samples": 7}}).reference()
     predictor, pparams = make_predictor("model", None, ROBOT, 0.5)
     mean, std = feedforward.normalisation(ref.pose, ROBOT.max_torque)
     params = feedforward.init_mlp(jax.random.PRNGKey(3), feedforward.N_INPUTS, 16, 2)
