@@ -210,17 +210,21 @@ def corner_weights(samples: int, corners: tuple[int, ...]) -> np.ndarray:
     return weight
 
 
+def repeat_last(a: np.ndarray, extra: int) -> np.ndarray:
+    """``a`` ``(K, …)`` with its last row repeated ``extra`` times: `_padded`'s and `cnpc.control.track`'s padding."""
+    return np.concatenate([a, np.repeat(a[-1:], extra, axis=0)])
+
+
 BUCKET = 10
-"""The off-line training pads its arrays to a multiple of this many samples (`_padded`): the thesis's
-references (100, 130, 65 samples) train the same networks as unpadded, bit for bit (16 moved two of them)."""
+"""`_padded`'s lengths are multiples of this: the thesis's references (100, 130, 65 samples) train bit for bit
+the networks they trained unpadded (16 moved two of them)."""
 
 
 def _padded(pose: np.ndarray, targets: np.ndarray, corners: tuple[int, ...]) -> tuple[np.ndarray, ...]:
     """Poses ``(K, 3)`` and torques ``(K, 2)`` repeated on to K_b, a multiple of `BUCKET`, and the samples'
     weights in the two stages ``(K_b, 2)``: references of similar lengths share the compiled training.
 
-    Both stages are causal (a residual at k reads samples ≤ k + 1) and weigh every sample from K − 1 on
-    by 0, so the padded residuals are the reference's, then zeros.
+    Both stages are causal (a residual at k reads samples ≤ k + 1) and weigh samples from K − 1 on by 0.
 
     >>> pose, weights = _padded(np.zeros((3, 3)), np.zeros((3, 2)), ())[::2]
     >>> pose.shape, weights[:3].tolist(), float(weights[2:].sum())
@@ -228,13 +232,9 @@ def _padded(pose: np.ndarray, targets: np.ndarray, corners: tuple[int, ...]) -> 
     """
     samples = pose.shape[0]
     extra = -(-samples // BUCKET) * BUCKET - samples
-
-    def pad(a: np.ndarray) -> np.ndarray:
-        return np.concatenate([a, np.repeat(a[-1:], extra, axis=0)])
-
     valid = (np.arange(samples + extra) < samples - 1).astype(float)
     corner = np.concatenate([corner_weights(samples, corners), np.zeros(extra)])
-    return pad(pose), pad(targets), np.stack([valid, valid * corner], axis=1)
+    return repeat_last(pose, extra), repeat_last(targets, extra), np.stack([valid, valid * corner], axis=1)
 
 
 CHUNK = 5

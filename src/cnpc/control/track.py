@@ -51,11 +51,8 @@ def pad_track(reference: Any, robot: Any, extra: int) -> Track:
         mid, chord = theta + 0.5 * w * ts, v * ts * np.sinc(0.5 * w * ts / np.pi)
         poses.append(np.array([x + chord * np.cos(mid), y + chord * np.sin(mid), theta + w * ts]))
 
-    def pad(a):
-        return np.concatenate([a, np.repeat(a[-1:], extra, axis=0)])
-
-    speeds = pad(reference.v), pad(reference.w)
+    speeds = ffw.repeat_last(reference.v, extra), ffw.repeat_last(reference.w, extra)
     tau_id = ffw.reference_torques(*speeds, robot, ts)  # no acceleration past the end
-    weight = pad(ffw.corner_weights(reference.samples, reference.corners))
+    weight = ffw.repeat_last(ffw.corner_weights(reference.samples, reference.corners), extra)
     pose = np.concatenate([reference.pose, np.stack(poses[1:])])
     return Track(*(on_device(a) for a in (pose, *speeds, tau_id, weight)))
