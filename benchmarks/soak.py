@@ -6,8 +6,12 @@ feedforward network on, the disturbance on) tracks the lemniscate repeated (peri
 
 - every recorded value is finite;
 - memory is flat: the resident size at the end within 10 % of that after the first 1,000 samples;
-- the step time is flat: the median over the last 1,000 samples within 1.5 × that over the first 1,000
-  (after the first 10, which compile);
+- the step time is flat: the fastest chunk of the compiled loop (`cnpc.simulate.CHUNK` samples) among
+  the last 1,000 samples within 1.5 × the fastest among the first 1,000 (after the first 10, which
+  compile).  The fastest, not the median: another process on the host only ever adds time to a chunk,
+  so a busy spell moved the median of a 200-sample window by more than the bound (0.21 → 0.31 ms in one
+  CI run), while a cost the loop itself gains (a growing state, a leak, a recompile every chunk) slows
+  every chunk, the fastest with it.  The table gives both;
 - the identifier does not drift: the median on-line one-step error (``identifier_error``) over the last
   1,000 samples within 2 × that over the first 1,000 (after the first 10);
 - the tracking stays bounded: the largest position error over the last 1,000 samples below 0.1 m.
@@ -76,6 +80,8 @@ def soak(kind: str, samples: int, window: int = WINDOW) -> dict[str, float | boo
         "rss_end_mb": rss_end,
         "step_first_ms": 1e3 * float(np.median(steps[first])),
         "step_last_ms": 1e3 * float(np.median(steps[last])),
+        "fastest_first_ms": 1e3 * float(np.min(steps[first])),
+        "fastest_last_ms": 1e3 * float(np.min(steps[last])),
         "seen_first_mm": 1e3 * float(np.median(seen[first])),
         "seen_last_mm": 1e3 * float(np.median(seen[last])),
         "late_error_m": float(np.max(error[last])),
@@ -83,7 +89,7 @@ def soak(kind: str, samples: int, window: int = WINDOW) -> dict[str, float | boo
     checks = {
         "finite": bool(finite),
         "memory": rss_end <= 1.1 * marks["rss_first"],
-        "step": figures["step_last_ms"] <= 1.5 * figures["step_first_ms"],
+        "step": figures["fastest_last_ms"] <= 1.5 * figures["fastest_first_ms"],
         "identifier": figures["seen_last_mm"] <= 2.0 * figures["seen_first_mm"],
         "tracking": figures["late_error_m"] < 0.1,
     }
@@ -96,8 +102,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--kinds", nargs="+", default=list(KINDS), choices=KINDS)
     args = parser.parse_args(argv)
     window = min(WINDOW, args.samples // 3)
-    columns = ("wall_s", "rss_first_mb", "rss_end_mb", "step_first_ms", "step_last_ms", "seen_first_mm",
-               "seen_last_mm", "late_error_m")  # fmt: skip
+    columns = ("wall_s", "rss_first_mb", "rss_end_mb", "step_first_ms", "step_last_ms", "fastest_first_ms",
+               "fastest_last_ms", "seen_first_mm", "seen_last_mm", "late_error_m")  # fmt: skip
     print("| kind | " + " | ".join(columns) + " | bounds |")
     print("|---" * (len(columns) + 2) + "|")
     ok = True

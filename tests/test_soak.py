@@ -19,6 +19,7 @@ def _soak():
 
 @pytest.mark.parametrize("kind", ["neural", "pid", "inverse-dynamics"])
 def test_a_short_soak_holds_every_bound(kind, default_identifier):
-    # Six laps of the lemniscate adapting on-line: finite, flat memory and step time, no identifier drift, on the path.
+    # Six laps of the lemniscate adapting on-line: finite, flat memory and (fastest-chunk) step time, no identifier
+    # drift, on the path.
     r = _soak().soak(kind, 600, window=200)
     assert all(r[name] for name in ("finite", "memory", "step", "identifier", "tracking")), r

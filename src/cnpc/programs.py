@@ -113,14 +113,16 @@ def compiled(description: str, build: Callable[[], Any], args: tuple, folder: Pa
     -------
     The compiled program: call it with arguments like ``args``.
     """
-    if os.environ.get("CNPC_JAX_CACHE", "1") == "0" or " at 0x" in description:
+    if " at 0x" in description:  # an object's address: not the same program in another process, nor later in this one
         return build().lower(*args).compile()
-    from jax import export
-
     key = _key(description, args)
     if key in _LOADED:  # this process has it already: a sweep or a pool worker's next run
         _LOADED.move_to_end(key)
         return _LOADED[key]
+    if os.environ.get("CNPC_JAX_CACHE", "1") == "0":  # in memory only (each LM chunk of a training compiled anew)
+        return _keep(key, build().lower(*args).compile())
+    from jax import export
+
     _register(args)
     path = (folder or default_cache_dir() / FOLDER) / f"{key}.jaxexport"
     with made_once(path):  # another process compiling it: wait, then load its program and XLA's cache entry
@@ -131,7 +133,11 @@ def compiled(description: str, build: Callable[[], Any], args: tuple, folder: Pa
         if program is None:
             program = export.export(build())(*args)
             _write(path, program.serialize())
-        executable = jax.jit(program.call).lower(*args).compile()
+        return _keep(key, jax.jit(program.call).lower(*args).compile())
+
+
+def _keep(key: str, executable: Any) -> Any:
+    """``executable`` kept in memory under ``key`` (the least recently used past `MEMORY` dropped)."""
     _LOADED[key] = executable
     while len(_LOADED) > MEMORY:
         _LOADED.popitem(last=False)

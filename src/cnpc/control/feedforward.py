@@ -393,11 +393,10 @@ def online_update(predictor, pparams, s, ff: Feedforward, window: tuple, scale, 
     def residual(x):
         f = ff._replace(params=unravel(x))
         res = sample_residual(predictor, pparams, s, f, qr_prev, qr, qr_next, tau_prev, tau_id, scale, robot, ts)[0]
-        return weight * res
+        return weight * res, weight * res
 
-    r, vjp = jax.vjp(residual, flat)
-    J = jax.jacrev(residual)(flat)
-    step = vjp(r)[0] / (jnp.sum(J**2) + 1.0)
+    J, r = jax.jacrev(residual, has_aux=True)(flat)  # one backward pass in the program gives J, and Jᵀ r from it
+    step = (J.T @ r) / (jnp.sum(J**2) + 1.0)
     return ff._replace(params=unravel(flat - rate * step))
 
 

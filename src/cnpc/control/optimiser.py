@@ -95,7 +95,9 @@ def levenberg_marquardt(
         ∂r/∂p), so a kept step brings the next step's Jacobian with it and no residual is computed twice
         at one point; a rejected step costs a Jacobian instead of a residual, and there is no
         conditional.  It pays where most steps are kept and a Jacobian costs a few residuals (the
-        predictive step: a few decision variables).
+        predictive step: a few decision variables).  In every form the first pass of the loop evaluates
+        the warm start, so the compiled program holds the Jacobian's computation once, not once before
+        the loop and again inside it (docs/architecture.md, *Compile time*).
 
     Examples
     --------
@@ -106,37 +108,31 @@ def levenberg_marquardt(
     fun = _with_aux(residual, has_aux)
     jac = _with_jacobian(fun)
     p0 = jnp.clip(p0, lower, upper)
-    if jacobian != "every":
-        J0, (r0, aux0) = jac(p0)
-    else:  # each step computes its own
+    if jacobian == "trial":
+        return _lm_trial(jac, p0, lower, upper, iterations, damping)
+    if iterations == 0:
         r0, aux0 = fun(p0)
-        J0 = jnp.zeros((r0.shape[0], p0.shape[0]), r0.dtype)
-    c0 = 0.5 * r0 @ r0
+        c0 = 0.5 * r0 @ r0
+        return Solution(p0, c0, c0, jnp.asarray(0), jnp.asarray(damping), aux0)
+    # The first pass computes r and ∂r/∂p at the warm start inside the loop (its conditional is stale from
+    # the start), so the program holds the Jacobian once, not once before the loop and again inside it.
+    J0, (r0, aux0) = _zeros_like(jax.eval_shape(jac, p0))
 
-    def jac_r(q):
-        J, (r, _) = jac(q)
-        return J, r
-
-    def body(_, carry):
-        p, J, r, aux, stale, cost, lam, accepted = carry
+    def body(i, carry):
+        p, J, r, aux, stale, cost, lam, accepted, c0 = carry
         # A rejected step leaves p where it was, and ∂r/∂p with it: "reuse" computes the Jacobian again
         # only after a step was kept (a conditional runs one branch; under vmap both: see ``jacobian``).
         if jacobian == "reuse":
-            J, r = jax.lax.cond(stale, jac_r, lambda _: (J, r), p)
-        elif jacobian == "every":
-            J, r = jac_r(p)
-        g, H = J.T @ r, J.T @ J
-        delta = jnp.linalg.solve(H + lam * (jnp.diag(jnp.diag(H)) + EPSILON * jnp.eye(p.shape[0])), -g)
-        trial = jnp.clip(p + delta, lower, upper)
-        if jacobian == "trial":
-            Jt, (rt, aux_t) = jac(trial)
+            J, (r, aux) = jax.lax.cond(stale, jac, lambda _: (J, (r, aux)), p)
         else:
-            rt, aux_t = fun(trial)
+            J, (r, aux) = jac(p)
+        first = i == 0
+        cost = jnp.where(first, 0.5 * r @ r, cost)
+        trial = jnp.clip(p + _lm_delta(J, r, lam), lower, upper)
+        rt, aux_t = fun(trial)
         ct = 0.5 * rt @ rt
         ok = ct < cost
         keep = partial(jnp.where, ok)
-        if jacobian == "trial":  # a kept trial brings its Jacobian and residual to the next step
-            J, r = keep(Jt, J), keep(rt, r)
         return (
             keep(trial, p),
             J,
@@ -146,10 +142,58 @@ def levenberg_marquardt(
             keep(ct, cost),
             keep(lam / 3.0, lam * 10.0),
             accepted + ok.astype(jnp.int32),
+            jnp.where(first, cost, c0),
         )
 
-    start = (p0, J0, r0, aux0, jnp.asarray(jacobian == "every"), c0, jnp.asarray(damping), jnp.asarray(0))
-    p, _, _, aux, _, cost, lam, accepted = jax.lax.fori_loop(0, iterations, body, start)
+    zero = jnp.zeros((), r0.dtype)
+    start = (p0, J0, r0, aux0, jnp.asarray(True), zero, jnp.asarray(damping, r0.dtype), jnp.asarray(0), zero)
+    p, _, _, aux, _, cost, lam, accepted, c0 = jax.lax.fori_loop(0, iterations, body, start)
+    return Solution(p, cost, c0, accepted, lam, aux)
+
+
+def _zeros_like(shapes: Any) -> Any:
+    """Zeros of the shapes and dtypes of a pytree of `jax.ShapeDtypeStruct` (a loop's first carry)."""
+    return jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
+
+
+def _lm_delta(J: jnp.ndarray, r: jnp.ndarray, lam: jnp.ndarray) -> jnp.ndarray:
+    """The Levenberg–Marquardt step δ of ``(JᵀJ + λ (diag JᵀJ + ε)) δ = −Jᵀ r``."""
+    H = J.T @ J
+    return jnp.linalg.solve(H + lam * (jnp.diag(jnp.diag(H)) + EPSILON * jnp.eye(J.shape[1])), -(J.T @ r))
+
+
+def _lm_trial(jac: Callable, p0: jnp.ndarray, lower, upper, iterations: int, damping) -> Solution:
+    """`levenberg_marquardt` with ``jacobian = "trial"``: the residual and its Jacobian at one place.
+
+    The loop runs ``iterations + 1`` passes and its first evaluates the warm start (its step, solved from
+    a zero Jacobian, is discarded), so the program holds the rollout and its forward-mode derivative
+    once, not once before the loop and again inside it (docs/architecture.md, *Compile time*); each
+    sample solves one system more, from the zero Jacobian.
+    """
+    J0, (r0, aux0) = _zeros_like(jax.eval_shape(jac, p0))
+
+    def body(i, carry):
+        p, J, r, aux, cost, lam, accepted, c0 = carry
+        first = i == 0
+        trial = jnp.where(first, p, jnp.clip(p + _lm_delta(J, r, lam), lower, upper))
+        Jt, (rt, aux_t) = jac(trial)
+        ct = 0.5 * rt @ rt
+        ok = ct < cost
+        keep = partial(jnp.where, ok | first)  # a kept trial brings its Jacobian and residual to the next step
+        return (
+            keep(trial, p),
+            keep(Jt, J),
+            keep(rt, r),
+            jax.tree.map(keep, aux_t, aux),
+            keep(ct, cost),
+            jnp.where(first, lam, jnp.where(ok, lam / 3.0, lam * 10.0)),
+            accepted + (ok & ~first).astype(jnp.int32),
+            jnp.where(first, ct, c0),
+        )
+
+    inf = jnp.asarray(jnp.inf, r0.dtype)
+    start = (p0, J0, r0, aux0, inf, jnp.asarray(damping, r0.dtype), jnp.asarray(0), jnp.zeros((), r0.dtype))
+    p, _, _, aux, cost, lam, accepted, c0 = jax.lax.fori_loop(0, iterations + 1, body, start)
     return Solution(p, cost, c0, accepted, lam, aux)
 
 
@@ -173,15 +217,18 @@ def gradient_steps(
     >>> round(float(sol.p[0]), 6)
     2.0
     """
-    fun = _with_aux(residual, has_aux)
-    jac = _with_jacobian(fun)
+    jac = _with_jacobian(_with_aux(residual, has_aux))
     p0 = jnp.clip(p0, lower, upper)
-    r0, _ = fun(p0)
+    # ``iterations + 1`` passes, each evaluating r and ∂r/∂p at p in one forward-mode pass: the first gives the
+    # initial cost, the last the cost and aux at the result (its step is not taken), so the program holds
+    # the rollout once rather than three times (before, inside and after the loop).
+    _, (r0, aux0) = _zeros_like(jax.eval_shape(jac, p0))
 
-    def body(_, p):
-        J, (r, _) = jac(p)
-        return jnp.clip(p - rate * (J.T @ r), lower, upper)
+    def body(i, carry):
+        p, _, _, r_first = carry
+        J, (r, aux) = jac(p)
+        moved = jnp.clip(p - rate * (J.T @ r), lower, upper)
+        return jnp.where(i < iterations, moved, p), r, aux, jnp.where(i == 0, r, r_first)
 
-    p = jax.lax.fori_loop(0, iterations, body, p0)
-    r, aux = fun(p)
+    p, r, aux, r0 = jax.lax.fori_loop(0, iterations + 1, body, (p0, r0, aux0, r0))
     return Solution(p, 0.5 * r @ r, 0.5 * r0 @ r0, jnp.asarray(iterations), jnp.asarray(0.0), aux)

@@ -398,7 +398,9 @@ def step(
     prob = problem(cfg, state, pose, k, track, num)
     p0 = state.p
     if prob.fallback is not None:  # start from whichever warm start predicts the lower cost
-        r_warm, r_law = prob.residual(jnp.clip(p0, prob.lower, prob.upper)), prob.residual(prob.fallback)
+        # one rollout in the program for both (vmapped), not one each
+        starts = jnp.stack([jnp.clip(p0, prob.lower, prob.upper), prob.fallback])
+        r_warm, r_law = jax.vmap(prob.residual)(starts)
         p0 = jnp.where(r_law @ r_law < r_warm @ r_warm, prob.fallback, p0)
     # The predicted poses and torques come back with the solution (the solver's aux): no rollout after it.
     if cfg.optimiser == "lm":
