@@ -54,6 +54,21 @@ def test_an_entry_is_written_once_read_back_and_rebuilt_when_damaged(on_disk, tm
     assert len(calls) == 4 and len(list(tmp_path.iterdir())) == 3  # and other shapes too
 
 
+def test_with_the_disk_cache_off_a_program_is_compiled_once_a_process(monkeypatch, tmp_path):
+    # CNPC_JAX_CACHE=0: nothing on disk, but a process's second call (a training's next LM chunk) reuses the
+    # first's program; it compiled every call before, sixteen times in one feedforward training
+    monkeypatch.setenv("CNPC_JAX_CACHE", "0")
+    monkeypatch.setattr(programs, "default_cache_dir", lambda: tmp_path)
+    args = (Pair(jnp.arange(3.0), jnp.ones(2)), jnp.asarray(2.0))
+    calls = []
+    first = programs.compiled("pair in memory", _build(calls), args)
+    assert programs.compiled("pair in memory", _build(calls), args) is first and calls == [1]
+    np.testing.assert_array_equal(first(*args)[0].b, [0.0, 2.0, 4.0])
+    programs.forget()
+    programs.compiled("pair in memory", _build(calls), args)
+    assert calls == [1, 1] and not list(tmp_path.iterdir())
+
+
 def test_what_cannot_be_named_across_processes_is_not_kept(on_disk, tmp_path):
     args = (Pair(jnp.arange(3.0), jnp.ones(2)), jnp.asarray(2.0))
     programs.compiled(f"built for {object()!r}", _build([]), args, tmp_path)  # "<object object at 0x…>"

@@ -115,11 +115,12 @@ def compiled(description: str, build: Callable[[], Any], args: tuple, folder: Pa
     """
     if " at 0x" in description:  # an object's address: not the same program in another process, nor later in this one
         return build().lower(*args).compile()
-    key = _key(description, args)
-    if key in _LOADED:  # this process has it already: a sweep or a pool worker's next run
+    plain = os.environ.get("CNPC_JAX_CACHE", "1") == "0"  # the plain jit, kept in memory only
+    key = ("jit " if plain else "") + _key(description, args)
+    if key in _LOADED:  # this process has it already: a sweep, a pool worker's next run, a training's next chunk
         _LOADED.move_to_end(key)
         return _LOADED[key]
-    if os.environ.get("CNPC_JAX_CACHE", "1") == "0":  # in memory only (each LM chunk of a training compiled anew)
+    if plain:
         return _keep(key, build().lower(*args).compile())
     from jax import export
 
