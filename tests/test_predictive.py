@@ -183,6 +183,30 @@ def test_the_solution_carries_what_the_residual_returned_beside_r_there():
         np.testing.assert_array_equal(thesis.aux["square"], thesis.p**2)
 
 
+@pytest.mark.parametrize(
+    ("solve", "traces"),
+    [
+        # the first carry's shapes (the residual alone), the loop's Jacobian pass, and its trial residual
+        (lambda f, p, lo, hi: levenberg_marquardt(f, p, lo, hi, 4, jacobian="reuse"), 3),
+        (lambda f, p, lo, hi: levenberg_marquardt(f, p, lo, hi, 4, jacobian="every"), 3),
+        (lambda f, p, lo, hi: levenberg_marquardt(f, p, lo, hi, 4, jacobian="trial"), 2),  # trial and J in one
+        (lambda f, p, lo, hi: gradient_steps(f, p, lo, hi, 4, 1e-3), 2),
+    ],
+)
+def test_each_solver_traces_the_residual_once_a_call_site(solve, traces):
+    """Tracing is a third to a half of a new loop's compile time (docs/architecture.md, *Compile time*): the
+    first carry's shapes come from the residual, not its Jacobian, and the loop's body is traced once (a
+    weakly typed counter that changed type in the first pass traced it again)."""
+    calls = []
+
+    def residual(p):
+        calls.append(1)
+        return jnp.array([10 * (p[1] - p[0] ** 2), 1 - p[0]])
+
+    jax.make_jaxpr(lambda p: solve(residual, p, -2 * jnp.ones(2), 2 * jnp.ones(2)))(jnp.zeros(2))
+    assert len(calls) == traces
+
+
 def test_clip_has_jax_values_and_derivatives_at_every_tie():
     from cnpc._jax import clip, maximum, minimum
 

@@ -29,9 +29,15 @@ from collections.abc import Callable
 from functools import partial
 from typing import Any, Literal, NamedTuple
 
+import numpy as np
+
 from cnpc._jax import jax, jnp
 
 EPSILON = 1e-9
+_NONE_KEPT = np.zeros((), np.int32)
+"""The loops' first count of kept steps: int32, the type the count has after a step.  A weakly typed
+``jnp.asarray(0)`` became int32 in the first pass, and `jax.lax.fori_loop` traced the body a second time
+for the new carry type: the rollout and its Jacobian traced twice (docs/architecture.md, *Compile time*)."""
 
 
 class Solution(NamedTuple):
@@ -109,14 +115,14 @@ def levenberg_marquardt(
     jac = _with_jacobian(fun)
     p0 = jnp.clip(p0, lower, upper)
     if jacobian == "trial":
-        return _lm_trial(jac, p0, lower, upper, iterations, damping)
+        return _lm_trial(fun, jac, p0, lower, upper, iterations, damping)
     if iterations == 0:
         r0, aux0 = fun(p0)
         c0 = 0.5 * r0 @ r0
         return Solution(p0, c0, c0, jnp.asarray(0), jnp.asarray(damping), aux0)
     # The first pass computes r and ∂r/∂p at the warm start inside the loop (its conditional is stale from
     # the start), so the program holds the Jacobian once, not once before the loop and again inside it.
-    J0, (r0, aux0) = _zeros_like(jax.eval_shape(jac, p0))
+    J0, (r0, aux0) = _first_carry(fun, p0)
 
     def body(i, carry):
         p, J, r, aux, stale, cost, lam, accepted, c0 = carry
@@ -146,14 +152,21 @@ def levenberg_marquardt(
         )
 
     zero = jnp.zeros((), r0.dtype)
-    start = (p0, J0, r0, aux0, jnp.asarray(True), zero, jnp.asarray(damping, r0.dtype), jnp.asarray(0), zero)
+    start = (p0, J0, r0, aux0, jnp.asarray(True), zero, jnp.asarray(damping, r0.dtype), _NONE_KEPT, zero)
     p, _, _, aux, _, cost, lam, accepted, c0 = jax.lax.fori_loop(0, iterations, body, start)
     return Solution(p, cost, c0, accepted, lam, aux)
 
 
-def _zeros_like(shapes: Any) -> Any:
-    """Zeros of the shapes and dtypes of a pytree of `jax.ShapeDtypeStruct` (a loop's first carry)."""
-    return jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
+def _first_carry(fun: Callable, p0: jnp.ndarray) -> tuple:
+    """Zeros shaped as ``(∂r/∂p, (r, aux))`` at ``p0``, for a loop's first carry, for ``fun: p ↦ (r, aux)``.
+
+    The shapes come from tracing the residual alone (`jax.eval_shape`), not its forward-mode Jacobian: a
+    trace of the Jacobian is the rollout's trace under ``jvp`` and ``vmap`` (the scan's batching rule
+    traces its body again until its batched carries settle), and took 1.8 s of the limited `pid` loop's
+    6 s of tracing.
+    """
+    r, aux = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(fun, p0))
+    return jnp.zeros(r.shape + p0.shape, r.dtype), (r, aux)
 
 
 def _lm_delta(J: jnp.ndarray, r: jnp.ndarray, lam: jnp.ndarray) -> jnp.ndarray:
@@ -162,7 +175,7 @@ def _lm_delta(J: jnp.ndarray, r: jnp.ndarray, lam: jnp.ndarray) -> jnp.ndarray:
     return jnp.linalg.solve(H + lam * (jnp.diag(jnp.diag(H)) + EPSILON * jnp.eye(J.shape[1])), -(J.T @ r))
 
 
-def _lm_trial(jac: Callable, p0: jnp.ndarray, lower, upper, iterations: int, damping) -> Solution:
+def _lm_trial(fun: Callable, jac: Callable, p0: jnp.ndarray, lower, upper, iterations: int, damping) -> Solution:
     """`levenberg_marquardt` with ``jacobian = "trial"``: the residual and its Jacobian at one place.
 
     The loop runs ``iterations + 1`` passes and its first evaluates the warm start (its step, solved from
@@ -170,7 +183,7 @@ def _lm_trial(jac: Callable, p0: jnp.ndarray, lower, upper, iterations: int, dam
     once, not once before the loop and again inside it (docs/architecture.md, *Compile time*); each
     sample solves one system more, from the zero Jacobian.
     """
-    J0, (r0, aux0) = _zeros_like(jax.eval_shape(jac, p0))
+    J0, (r0, aux0) = _first_carry(fun, p0)
 
     def body(i, carry):
         p, J, r, aux, cost, lam, accepted, c0 = carry
@@ -192,7 +205,7 @@ def _lm_trial(jac: Callable, p0: jnp.ndarray, lower, upper, iterations: int, dam
         )
 
     inf = jnp.asarray(jnp.inf, r0.dtype)
-    start = (p0, J0, r0, aux0, inf, jnp.asarray(damping, r0.dtype), jnp.asarray(0), jnp.zeros((), r0.dtype))
+    start = (p0, J0, r0, aux0, inf, jnp.asarray(damping, r0.dtype), _NONE_KEPT, jnp.zeros((), r0.dtype))
     p, _, _, aux, cost, lam, accepted, c0 = jax.lax.fori_loop(0, iterations + 1, body, start)
     return Solution(p, cost, c0, accepted, lam, aux)
 
@@ -217,12 +230,13 @@ def gradient_steps(
     >>> round(float(sol.p[0]), 6)
     2.0
     """
-    jac = _with_jacobian(_with_aux(residual, has_aux))
+    fun = _with_aux(residual, has_aux)
+    jac = _with_jacobian(fun)
     p0 = jnp.clip(p0, lower, upper)
     # ``iterations + 1`` passes, each evaluating r and ∂r/∂p at p in one forward-mode pass: the first gives the
     # initial cost, the last the cost and aux at the result (its step is not taken), so the program holds
     # the rollout once rather than three times (before, inside and after the loop).
-    _, (r0, aux0) = _zeros_like(jax.eval_shape(jac, p0))
+    _, (r0, aux0) = _first_carry(fun, p0)
 
     def body(i, carry):
         p, _, _, r_first = carry
