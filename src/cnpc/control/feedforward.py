@@ -264,19 +264,13 @@ def _stage_residual(stage, predictor, pparams, unflat, pose, targets, weights, s
 
 
 def _chunk(pparams, ff0, flat, damping, pose, targets, weights, scale, *, stage, predictor, robot, ts, iterations):
-    """``iterations`` LM iterations of ``stage`` from ``flat``: the weights and the damping after them."""
+    """``iterations`` LM iterations of ``stage`` from ``flat``: the weights and the damping after them, and
+    ½‖r‖² there and at ``flat`` (LM's own figures: no program of the cost alone is compiled)."""
     _, unflat = _ravel(ff0)
     residual = _stage_residual(stage, predictor, pparams, unflat, pose, targets, weights, scale, robot, ts)
     big = jnp.full_like(flat, 1e3)
     sol = levenberg_marquardt(residual, flat, -big, big, iterations, damping)
-    return sol.p, sol.damping
-
-
-def _cost(pparams, ff0, flat, pose, targets, weights, scale, *, stage, predictor, robot, ts):
-    """½‖r‖² of ``stage`` at ``flat``."""
-    _, unflat = _ravel(ff0)
-    r = _stage_residual(stage, predictor, pparams, unflat, pose, targets, weights, scale, robot, ts)(flat)
-    return 0.5 * r @ r
+    return sol.p, sol.damping, sol.cost, sol.initial_cost
 
 
 def _program(function: Any, args: tuple, **settings: Any) -> Any:
@@ -308,24 +302,27 @@ def _host_ravel(params: MlpParams) -> tuple[jnp.ndarray, Any]:
 
 
 def _train(predictor, pparams, ff0, pose, targets, weights, scale, fit_iterations, indirect_iterations, robot, ts):
-    """Both stages, CHUNK iterations a compiled call: (network, fit cost, E before and after stage 2)."""
+    """Both stages, CHUNK iterations a compiled call: (network, fit cost, E before and after stage 2).
+
+    The costs are LM's own, from the stage's first and last calls (a stage of no iterations is one call of
+    none, which evaluates the cost alone): a program of the cost alone per stage cost a new configuration
+    two compiles more, 0.8 s of its 3.3 s.
+    """
     flat, unravel = _host_ravel(ff0.params)
     data = (pose, targets, weights, scale)
     costs = {}
     for stage, iterations in (("fit", fit_iterations), ("indirect", indirect_iterations)):
         fixed = {"stage": stage, "predictor": predictor, "robot": robot, "ts": ts}
-        cost = _program(_cost, (pparams, ff0, flat, *data), **fixed)
-        if stage == "indirect":
-            costs["before"] = cost(pparams, ff0, flat, *data)
         damping = on_device(1e-2)
         done = 0
-        while done < iterations:
+        while not done or done < iterations:
             n = min(CHUNK, iterations - done)
             args = (pparams, ff0, flat, damping, *data)
-            flat, damping = _program(_chunk, args, **fixed, iterations=n)(*args)
-            done += n
-        costs[stage] = cost(pparams, ff0, flat, *data)
-    return ff0._replace(params=unravel(flat)), costs["fit"], costs["before"], costs["indirect"]
+            flat, damping, cost, initial = _program(_chunk, args, **fixed, iterations=n)(*args)
+            costs.setdefault(f"{stage} before", initial)
+            done = max(done + n, 1)
+        costs[stage] = cost
+    return ff0._replace(params=unravel(flat)), costs["fit"], costs["indirect before"], costs["indirect"]
 
 
 def train_feedforward(
