@@ -43,6 +43,9 @@ def figures():
 if __name__ == "__main__":
     assert not jax.config.jax_enable_x64
     assert jnp.ones(3).dtype == jnp.float32
+    # XLA's programs from the session's cache folder, as a user's cnpc.use_compilation_cache() would: a program
+    # that computed in float32 here would be another program, compiled anew, and its figures would differ
+    cnpc.use_compilation_cache()
     out = figures()
     assert not jax.config.jax_enable_x64, "a cnpc call left JAX's 64-bit mode on"
     assert jnp.ones(3).dtype == jnp.float32 and (jnp.ones(3) / 3).dtype == jnp.float32
