@@ -530,3 +530,54 @@ def test_strided_epochs_see_every_window_once_in_turn(count, batch, stride):
     for rows, mask in plans:
         real = rows[mask > 0]
         assert np.all(np.diff(real) == stride) and rows.shape[1] == -(-batch // stride)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 3, 42, 2**31 - 1, 2**40 + 7, -5])
+def test_the_numpy_draws_are_jax_randoms_bit_for_bit(seed):
+    """`cnpc.nn.prng` against `jax.random` (compiled, as XLA computes it): keys, splits, fold-ins and uniform
+    numbers of the networks' shapes and bounds, every bit."""
+    from cnpc.nn import prng
+
+    key = jax.random.PRNGKey(seed)
+    np.testing.assert_array_equal(prng.key(seed), np.asarray(key))
+    np.testing.assert_array_equal(prng.split(prng.key(seed), 5), np.asarray(jax.random.split(key, 5)))
+    for draw in (0, 1, 9):
+        folded = jax.jit(jax.random.fold_in)(key, draw)
+        np.testing.assert_array_equal(prng.fold_in(prng.key(seed), draw), np.asarray(folded))
+    for shape, lo, hi in [((8, 6), -0.13, 0.13), ((8, 8), -0.5 / 15**0.5, 0.5 / 15**0.5), ((3,), 0.05, 0.95),
+                          ((16, 8), -1 / 6, 1 / 6), ((2,), -1.0, 1.0), ((5, 7), 0.3, 0.7)]:  # fmt: skip
+        theirs = jax.jit(lambda k, shape=shape, lo=lo, hi=hi: jax.random.uniform(k, shape, jnp.float64, lo, hi))(key)
+        np.testing.assert_array_equal(prng.uniform(prng.key(seed), shape, lo, hi), np.asarray(theirs))
+
+
+def test_the_initial_weights_are_the_jax_random_ones():
+    """`init_params`, `init_mlp` and `initial_model` draw in NumPy the weights `jax.random` drew, bit for bit."""
+    from cnpc.control.feedforward import N_INPUTS
+    from cnpc.nn.mlp import init_mlp
+
+    key = jax.random.PRNGKey(11)
+
+    @jax.jit
+    def elman(k):
+        ks = jax.random.split(k, 5)
+        fans = (6 + 8 + 1,) * 3 + (8 + 1,) * 2
+        shapes = ((8, 6), (8, 8), (8,), (3, 8), (3,))
+        return [jax.random.uniform(kk, s, jnp.float64, -0.5 / f**0.5, 0.5 / f**0.5)
+                for kk, s, f in zip(ks, shapes, fans, strict=True)]  # fmt: skip
+
+    for ours, theirs in zip(init_params(key, 6, 8, 3), elman(key), strict=True):
+        np.testing.assert_array_equal(np.asarray(ours), np.asarray(theirs))
+    bound = 0.5 / np.sqrt(N_INPUTS + 1)
+    k1, k2 = jax.random.split(key)
+    mlp = init_mlp(key, N_INPUTS, 16, 2)
+    np.testing.assert_array_equal(np.asarray(mlp.V), jax.random.uniform(k1, (16, N_INPUTS), jnp.float64, -bound, bound))
+    np.testing.assert_array_equal(np.asarray(mlp.Vb), jax.random.uniform(k2, (16,), jnp.float64, -bound, bound))
+    assert not np.asarray(mlp.W).any() and not np.asarray(mlp.Wb).any()
+    settings = IdentifierSettings(hidden=8)
+    model = initial_model(settings, Patterns.from_excitation(excite(PLANT, 40, ExcitationSettings(), 0)), 0.5, 3, 2)
+    key_w, key_a, key_b = jax.random.split(jax.random.PRNGKey(3), 3)
+    ni = settings.posture_form.n_inputs
+    for ours, theirs in zip(model.params, init_params(jax.random.fold_in(key_w, 2), ni, 8, 3), strict=True):
+        np.testing.assert_array_equal(np.asarray(ours), np.asarray(theirs))
+    np.testing.assert_array_equal(np.asarray(model.alpha), jax.random.uniform(key_a, (8,), jnp.float64, 0.05, 0.95))
+    np.testing.assert_array_equal(np.asarray(model.beta), jax.random.uniform(key_b, (8,), jnp.float64, 0.05, 0.95))

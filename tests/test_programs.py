@@ -137,7 +137,7 @@ def test_the_feedforward_training_runs_exported_programs_and_gives_the_plain_jit
     programs.forget()  # another test of this process may have loaded the same programs from its own folder
     first = train()
     entries = sorted((tmp_path / programs.FOLDER).iterdir())
-    assert len(entries) == 3  # the initial weights and each stage's LM chunk (which gives the costs too)
+    assert len(entries) == 2  # each stage's LM chunk (which gives the costs too; the initial weights are NumPy's)
     programs.forget()  # as a new process: loaded, not traced
     traced = []
     monkeypatch.setattr(feedforward, "_stage_residual", lambda *a: traced.append(a))  # called when traced

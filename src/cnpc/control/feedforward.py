@@ -52,6 +52,7 @@ from cnpc._jax import clip, jax, jnp, on_device
 from cnpc.control.base import robot_frame_error, speed_estimate
 from cnpc.control.optimiser import levenberg_marquardt
 from cnpc.identify.model import save_npz
+from cnpc.nn import prng
 from cnpc.nn.mlp import MlpParams, init_mlp, mlp
 from cnpc.pending import made_once
 from cnpc.robot import RobotParams, inverse_dynamics
@@ -277,16 +278,12 @@ def _program(function: Any, args: tuple, **settings: Any) -> Any:
     """``function`` with its ``settings`` fixed, compiled for ``args`` through an exported program on disk.
 
     `cnpc.programs.compiled`: a new process loads the traced program instead of tracing the training again.
-    With the initial weights in one program too, a process's first network of a thesis reference went from
-    2.6-3.1 s to 1.4-1.9 s (``benchmarks/feedforward_training.py``); the arithmetic alone is 0.6-1.2 s.
+    With the initial weights in one program too (drawn in NumPy since, `cnpc.nn.prng`), a process's first
+    network of a thesis reference went from 2.6-3.1 s to 1.4-1.9 s (``benchmarks/feedforward_training.py``);
+    the arithmetic alone is 0.6-1.2 s.
     """
     bound = partial(function, **settings)
     return programs.compiled(f"feedforward {programs.describe(bound)}", lambda: jax.jit(bound), args)
-
-
-def _initial_weights(seed, *, hidden):
-    """The network's initial weights (`cnpc.nn.mlp.init_mlp` from ``PRNGKey(seed)``) as a tuple, one program."""
-    return tuple(init_mlp(jax.random.PRNGKey(seed), N_INPUTS, hidden, 2))
 
 
 def _host_ravel(params: MlpParams) -> tuple[jnp.ndarray, Any]:
@@ -361,8 +358,7 @@ def train_feedforward(
         ``fit_cost`` (stage 1), ``indirect_cost_before`` and ``indirect_cost`` (E before and after stage 2).
     """
     mean, std = normalisation(pose, robot.max_torque)
-    seed = on_device(settings.seed)
-    params = MlpParams(*_program(_initial_weights, (seed,), hidden=settings.hidden)(seed))
+    params = init_mlp(prng.key(settings.seed), N_INPUTS, settings.hidden, 2)  # in NumPy: no program
     ff0 = Feedforward(params, on_device(mean), on_device(std))
     padded, targets, weights = _padded(pose, reference_torques(v, w, robot, ts), corners)
     data = (on_device(a) for a in (padded, targets, weights, scale))

@@ -18,11 +18,11 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import Field, ValidationError
 
-from cnpc._jax import float64, jax, jnp
+from cnpc._jax import float64, jax, jnp, on_device
 from cnpc.errors import CnpcError
 from cnpc.identify.patterns import Patterns, features
 from cnpc.identify.settings import IdentifierSettings
-from cnpc.nn import posture
+from cnpc.nn import posture, prng
 from cnpc.nn.elman import ElmanParams, ElmanState, init_params, zero_state
 from cnpc.pending import write_whole
 from cnpc.robot import RobotParams
@@ -199,15 +199,15 @@ def initial_model(
 ) -> posture.PostureModel:
     """Random weights (draw number ``draw``), α and β from ``seed``, and the training data's normalisation."""
     form = settings.posture_form
-    key_w, key_a, key_b = jax.random.split(jax.random.PRNGKey(seed), 3)
-    key_w = jax.random.fold_in(key_w, draw)
+    key_w, key_a, key_b = prng.split(prng.key(seed), 3)  # jax.random's keys, in NumPy (`cnpc.nn.prng`)
+    key_w = prng.fold_in(key_w, draw)
     nh = settings.hidden
     params = init_params(key_w, form.n_inputs, nh, posture.N_OUTPUTS)
 
     def gains(value, key):
         if value is not None:
             return jnp.full(nh, value)
-        return jax.random.uniform(key, (nh,), jnp.float64, 0.05, 0.95)
+        return on_device(prng.uniform(key, (nh,), 0.05, 0.95))
 
     in_mean, in_std, out_mean, out_std = _normalisation(form, patterns, ts)
     return posture.PostureModel(

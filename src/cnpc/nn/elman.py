@@ -23,12 +23,12 @@ rollout never mutates the network (as no controller step mutates its controller:
 
 from __future__ import annotations
 
-from functools import partial
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from cnpc._jax import jax, jnp
+from cnpc._jax import jnp, on_device
+from cnpc.nn import prng
 
 BIAS = -1.0
 
@@ -55,17 +55,17 @@ def bipolar_sigmoid(net: jnp.ndarray) -> jnp.ndarray:
     return jnp.tanh(0.5 * net)
 
 
-@partial(jax.jit, static_argnums=(1, 2, 3, 4))
-def init_params(key: jax.Array, n_in: int, n_hidden: int, n_out: int, scale: float = 0.5) -> ElmanParams:
+def init_params(key: Any, n_in: int, n_hidden: int, n_out: int, scale: float = 0.5) -> ElmanParams:
     """Random weights, uniform in ±scale/√fan-in (Appendix D: "initialise with random values").
 
-    Compiled whole (the same numbers as drawn one array at a time, one compilation instead of eleven).
+    ``key`` is a JAX raw key (``uint32[2]``); the numbers are `jax.random`'s, drawn in NumPy
+    (`cnpc.nn.prng`: no program to compile).
     """
-    k1, k2, k3, k4, k5 = jax.random.split(key, 5)
+    k1, k2, k3, k4, k5 = prng.split(np.asarray(key), 5)
 
-    def uniform(k: jax.Array, shape: tuple[int, ...], fan_in: int) -> jnp.ndarray:
+    def uniform(k: np.ndarray, shape: tuple[int, ...], fan_in: int) -> jnp.ndarray:
         bound = scale / np.sqrt(fan_in)
-        return jax.random.uniform(k, shape, jnp.float64, -bound, bound)
+        return on_device(prng.uniform(k, shape, -bound, bound))
 
     return ElmanParams(
         VH=uniform(k1, (n_hidden, n_in), n_in + n_hidden + 1),

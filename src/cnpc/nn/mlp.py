@@ -16,11 +16,12 @@ thesis's network is 8-16-2.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from cnpc._jax import jax, jnp
+from cnpc._jax import jnp, on_device
+from cnpc.nn import prng
 from cnpc.nn.elman import BIAS, bipolar_sigmoid, matvec
 
 
@@ -33,15 +34,18 @@ class MlpParams(NamedTuple):
     Wb: jnp.ndarray  # (no,)   bias → output
 
 
-def init_mlp(key: jax.Array, n_in: int, n_hidden: int, n_out: int, scale: float = 0.5) -> MlpParams:
-    """Random weights, uniform in ±scale/√fan-in; the output layer starts at zero (τ_ref = 0)."""
-    k1, k2 = jax.random.split(key)
+def init_mlp(key: Any, n_in: int, n_hidden: int, n_out: int, scale: float = 0.5) -> MlpParams:
+    """Random weights, uniform in ±scale/√fan-in; the output layer starts at zero (τ_ref = 0).
+
+    ``key`` is a JAX raw key (``uint32[2]``); the numbers are `jax.random`'s, drawn in NumPy (`cnpc.nn.prng`).
+    """
+    k1, k2 = prng.split(np.asarray(key), 2)
     bound = scale / np.sqrt(n_in + 1)
     return MlpParams(
-        V=jax.random.uniform(k1, (n_hidden, n_in), jnp.float64, -bound, bound),
-        Vb=jax.random.uniform(k2, (n_hidden,), jnp.float64, -bound, bound),
-        W=jnp.zeros((n_out, n_hidden)),
-        Wb=jnp.zeros(n_out),
+        V=on_device(prng.uniform(k1, (n_hidden, n_in), -bound, bound)),
+        Vb=on_device(prng.uniform(k2, (n_hidden,), -bound, bound)),
+        W=on_device(np.zeros((n_out, n_hidden))),
+        Wb=on_device(np.zeros(n_out)),
     )
 
 
