@@ -212,5 +212,5 @@ def initial_model(
     in_mean, in_std, out_mean, out_std = _normalisation(form, patterns, ts)
     return posture.PostureModel(
         params, gains(settings.alpha, key_a), gains(settings.beta, key_b),
-        jnp.asarray(in_mean), jnp.asarray(in_std), jnp.asarray(out_mean), jnp.asarray(out_std),
+        on_device(in_mean), on_device(in_std), on_device(out_mean), on_device(out_std),
     )  # fmt: skip

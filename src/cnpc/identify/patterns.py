@@ -8,7 +8,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from cnpc._jax import jax, jnp
+from cnpc._jax import jax, jnp, on_device
 from cnpc.nn import posture
 from cnpc.nn.excitation import Excitation
 
@@ -41,8 +41,8 @@ class Patterns:
         return self.q_prev, self.q, self.tau_prev, self.tau, self.q_next
 
     def device_arrays(self) -> tuple[jnp.ndarray, ...]:
-        """`arrays` as JAX arrays."""
-        return tuple(jnp.asarray(a) for a in self.arrays())
+        """`arrays` as JAX arrays (`cnpc._jax.on_device`: copied, no program compiled per shape)."""
+        return tuple(on_device(a) for a in self.arrays())
 
     @property
     def count(self) -> int:

@@ -13,7 +13,7 @@ from functools import partial
 
 import numpy as np
 
-from cnpc._jax import jax, jnp
+from cnpc._jax import jax, jnp, on_device
 from cnpc.identify.model import initial_model
 from cnpc.identify.patterns import Features, Patterns, features, pose_mse
 from cnpc.identify.settings import IdentifierSettings
@@ -110,8 +110,8 @@ def series_epoch(model: posture.PostureModel, velocity, data: Features, rate: fl
 
 
 def zeros_like(params: ElmanParams) -> ElmanParams:
-    """Zero momentum for ``params``."""
-    return jax.tree.map(jnp.zeros_like, params)
+    """Zero momentum for ``params`` (made on the host: ``jnp.zeros_like`` is a program per shape)."""
+    return jax.tree.map(lambda a: on_device(np.zeros(a.shape, a.dtype)), params)
 
 
 def best_draw(settings: IdentifierSettings, patterns: Patterns, ts: float, seed: int) -> int:
@@ -124,7 +124,7 @@ def best_draw(settings: IdentifierSettings, patterns: Patterns, ts: float, seed:
         return 0
     data = features(settings.posture_form, ts, patterns.device_arrays())
     draws = [initial_model(settings, patterns, ts, seed, draw) for draw in range(settings.restarts)]
-    models = jax.tree.map(lambda *a: jnp.stack(a), *draws)
+    models = jax.tree.map(lambda *a: on_device(np.stack([np.asarray(x) for x in a])), *draws)  # no program
     velocity = zeros_like(models.params)
     for _ in range(settings.restart_epochs):
         params, velocity, mse = _draws_epoch(models, velocity, data, settings.rate, settings.momentum)

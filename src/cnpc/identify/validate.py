@@ -13,13 +13,13 @@ from typing import Any
 
 import numpy as np
 
-from cnpc._jax import float64, jax, jnp
+from cnpc._jax import float64, jax, jnp, on_device
 from cnpc.geometry import mean_speeds
 from cnpc.identify.model import rollout_jit
 from cnpc.identify.patterns import Patterns
 from cnpc.identify.series import series_pass
 from cnpc.nn import posture
-from cnpc.nn.elman import zero_state
+from cnpc.nn.elman import ElmanState
 
 
 def window_starts(n: int, window: int) -> np.ndarray:
@@ -70,7 +70,9 @@ def predictions(
     starts = jnp.asarray(window_starts(patterns.count, window))
     windows = window_predictions(form, ts, window, model, data, states, starts)
     nh = model.alpha.shape[0]
-    free, _ = rollout_jit(form, ts, model, zero_state(nh), data[0][0], data[1][0], data[2][0], data[3])
+    start = (on_device(np.zeros(nh)), on_device(np.zeros(nh)))  # zero_state and the first rows, host-made: no programs
+    first = (on_device(patterns.q_prev[0]), on_device(patterns.q[0]), on_device(patterns.tau_prev[0]))
+    free, _ = rollout_jit(form, ts, model, ElmanState(*start), *first, data[3])
     return np.asarray(one_step), np.asarray(windows), np.asarray(free)
 
 
