@@ -277,10 +277,9 @@ def _chunk(pparams, ff0, flat, damping, pose, targets, weights, scale, *, stage,
 def _program(function: Any, args: tuple, **settings: Any) -> Any:
     """``function`` with its ``settings`` fixed, compiled for ``args`` through an exported program on disk.
 
-    `cnpc.programs.compiled`: a new process loads the traced program instead of tracing the training again.
-    With the initial weights in one program too (drawn in NumPy since, `cnpc.nn.prng`), a process's first
-    network of a thesis reference went from 2.6-3.1 s to 1.4-1.9 s (``benchmarks/feedforward_training.py``);
-    the arithmetic alone is 0.6-1.2 s.
+    `cnpc.programs.compiled`: a new process loads the traced program instead of tracing the training again
+    (``benchmarks/feedforward_training.py``: a process's first network of a thesis reference in 0.8-1.2 s,
+    of which the arithmetic is 0.45-0.85 s).
     """
     bound = partial(function, **settings)
     return programs.compiled(f"feedforward {programs.describe(bound)}", lambda: jax.jit(bound), args)
@@ -307,19 +306,18 @@ def _train(predictor, pparams, ff0, pose, targets, weights, scale, fit_iteration
     """
     flat, unravel = _host_ravel(ff0.params)
     data = (pose, targets, weights, scale)
-    costs = {}
+    costs = {}  # a stage's cost before it and after it
     for stage, iterations in (("fit", fit_iterations), ("indirect", indirect_iterations)):
         fixed = {"stage": stage, "predictor": predictor, "robot": robot, "ts": ts}
         damping = on_device(1e-2)
-        done = 0
-        while not done or done < iterations:
-            n = min(CHUNK, iterations - done)
+        sizes = [min(CHUNK, iterations - done) for done in range(0, iterations, CHUNK)] or [0]  # [0]: the cost alone
+        before = None
+        for n in sizes:
             args = (pparams, ff0, flat, damping, *data)
             flat, damping, cost, initial = _program(_chunk, args, **fixed, iterations=n)(*args)
-            costs.setdefault(f"{stage} before", initial)
-            done = max(done + n, 1)
-        costs[stage] = cost
-    return ff0._replace(params=unravel(flat)), costs["fit"], costs["indirect before"], costs["indirect"]
+            before = initial if before is None else before
+        costs[stage] = before, cost
+    return ff0._replace(params=unravel(flat)), costs["fit"][1], *costs["indirect"]
 
 
 def train_feedforward(

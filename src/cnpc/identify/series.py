@@ -124,7 +124,7 @@ def best_draw(settings: IdentifierSettings, patterns: Patterns, ts: float, seed:
         return 0
     data = features(settings.posture_form, ts, patterns.device_arrays())
     draws = [initial_model(settings, patterns, ts, seed, draw) for draw in range(settings.restarts)]
-    models = jax.tree.map(lambda *a: on_device(np.stack([np.asarray(x) for x in a])), *draws)  # no program
+    models = jax.tree.map(lambda *a: on_device(np.stack(a)), *draws)  # stacked on the host: no program
     velocity = zeros_like(models.params)
     for _ in range(settings.restart_epochs):
         params, velocity, mse = _draws_epoch(models, velocity, data, settings.rate, settings.momentum)

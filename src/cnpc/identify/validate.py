@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from cnpc._jax import float64, jax, jnp, on_device
+from cnpc._jax import float64, jax, jnp
 from cnpc.geometry import mean_speeds
 from cnpc.identify.model import rollout_jit
 from cnpc.identify.patterns import Patterns
@@ -70,9 +70,9 @@ def predictions(
     starts = jnp.asarray(window_starts(patterns.count, window))
     windows = window_predictions(form, ts, window, model, data, states, starts)
     nh = model.alpha.shape[0]
-    start = (on_device(np.zeros(nh)), on_device(np.zeros(nh)))  # zero_state and the first rows, host-made: no programs
-    first = (on_device(patterns.q_prev[0]), on_device(patterns.q[0]), on_device(patterns.tau_prev[0]))
-    free, _ = rollout_jit(form, ts, model, ElmanState(*start), *first, data[3])
+    # The zero state and the first rows as NumPy arguments of the jitted run: eager ones would each be a program.
+    start = ElmanState(np.zeros(nh), np.zeros(nh))
+    free, _ = rollout_jit(form, ts, model, start, patterns.q_prev[0], patterns.q[0], patterns.tau_prev[0], data[3])
     return np.asarray(one_step), np.asarray(windows), np.asarray(free)
 
 
