@@ -116,9 +116,10 @@ def test_export_boebot(tmp_path):
 def test_export_refusals_exit_2_and_write_nothing(tmp_path):
     done = cnpc("export", "boebot", "nowhere", cwd=tmp_path)
     assert done.returncode == 2 and "no such results folder" in done.stderr and "Traceback" not in done.stderr
-    # 600 samples, as tests/test_hardware.py's long run: one of the two trains the reference's feedforward
-    # network and compiles its loop, the other finds them in the session's cache (700 here cost 16 s of CPU)
-    assert cnpc("run", "--set", "simulation.samples=600", "--out", "long", cwd=tmp_path).returncode == 0
+    # A Kanayama run: a long run of the default controller first trains a feedforward network for its
+    # 600-sample reference (19 s of the subprocess's CPU here), and the refusal reads only the run's length
+    long = ("--set", "simulation.samples=600", "--set", "controller.kind=kanayama", "--out", "long")
+    assert cnpc("run", *long, cwd=tmp_path).returncode == 0
     done = cnpc("export", "boebot", "long", cwd=tmp_path)
     assert done.returncode == 2 and "at most 597 samples fit" in done.stderr
     assert not list((tmp_path / "long").glob("*boebot*"))

@@ -198,7 +198,9 @@ def test_export_refuses_bad_folders_and_foreign_files(tmp_path):
 
 
 def test_export_of_a_long_run_writes_nothing(tmp_path):
-    run_dir = cnpc.run({"simulation": {"samples": 600}}).save(tmp_path / "long")
+    # Kanayama's: the refusal reads only the run's length, and the default controller would first train a
+    # feedforward network for the 600-sample reference
+    run_dir = cnpc.run({"simulation": {"samples": 600}, "controller": {"kind": "kanayama"}}).save(tmp_path / "long")
     with pytest.raises(ExportError, match="at most 597 samples fit"):
         cnpc.export_boebot(run_dir)
     assert not list(run_dir.glob("boebot.*")) and not list(run_dir.glob(".boebot*"))
