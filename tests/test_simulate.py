@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 
 import numpy as np
@@ -92,8 +93,9 @@ def test_every_jax_controller_runs_compiled(overrides):
     _same_run(cnpc.run(scenario), _written_out(scenario))
 
 
-def test_new_weights_rates_and_gains_reuse_the_compiled_loop():
-    """The numbers of a controller's settings travel as an argument of the compiled loop: no recompilation."""
+@contextlib.contextmanager
+def _lowerings():
+    """The names of the programs lowered inside the block (JAX's monitoring events)."""
     from jax import monitoring
 
     lowered = []
@@ -104,9 +106,17 @@ def test_new_weights_rates_and_gains_reuse_the_compiled_loop():
         if event == "/jax/core/compile/jaxpr_to_mlir_module_duration" and kwargs.get("fun_name") != "jit(stage)":
             lowered.append(kwargs.get("fun_name"))
 
-    base = {"trajectory": {"kind": "circle"}, "simulation": {"samples": 30}}
     monitoring.register_event_duration_secs_listener(listen)
     try:
+        yield lowered
+    finally:
+        monitoring.unregister_event_duration_listener(listen)
+
+
+def test_new_weights_rates_and_gains_reuse_the_compiled_loop():
+    """The numbers of a controller's settings travel as an argument of the compiled loop: no recompilation."""
+    base = {"trajectory": {"kind": "circle"}, "simulation": {"samples": 30}}
+    with _lowerings() as lowered:
         for controller in ({"kind": "neural"}, {"kind": "kanayama"}):
             first = cnpc.run({**base, "controller": controller})
             before = len(lowered)
@@ -116,8 +126,18 @@ def test_new_weights_rates_and_gains_reuse_the_compiled_loop():
             second = cnpc.run({**base, "controller": changed})
             assert len(lowered) == before, f"{controller['kind']}: new compilations {lowered[before:]}"
             assert np.max(np.abs(second.torques - first.torques)) > 1e-6  # the new numbers took effect
-    finally:
-        monitoring.unregister_event_duration_listener(listen)
+
+
+def test_a_reference_of_another_length_reuses_kanayamas_compiled_loop():
+    """Its reference's rows are padded to a bucket of lengths, as the predictive step's track is."""
+    base = {"trajectory": {"kind": "circle"}, "controller": {"kind": "kanayama"}}
+    longer = cnpc.load_scenario({**base, "simulation": {"samples": 47}})
+    with _lowerings() as lowered:
+        cnpc.run({**base, "simulation": {"samples": 30}})
+        before = len(lowered)
+        run = cnpc.run(longer)
+        assert len(lowered) == before, f"new compilations {lowered[before:]}"
+    _same_run(run, _written_out(longer))  # the last chunk's three samples past the end read the padding
 
 
 def test_the_compiled_loop_feeds_progress_in_chunks_and_checks_the_torques():

@@ -212,7 +212,8 @@ def corner_weights(samples: int, corners: tuple[int, ...]) -> np.ndarray:
 
 
 def repeat_last(a: np.ndarray, extra: int) -> np.ndarray:
-    """``a`` ``(K, …)`` with its last row repeated ``extra`` times: `_padded`'s and `cnpc.control.track`'s padding."""
+    """``a`` ``(K, …)`` with its last row repeated ``extra`` times: `_padded`'s, `cnpc.control.track`'s and
+    the Kanayama loop's padding."""
     return np.concatenate([a, np.repeat(a[-1:], extra, axis=0)])
 
 

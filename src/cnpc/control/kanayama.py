@@ -37,6 +37,8 @@ from pydantic import Field
 
 from cnpc._jax import float64, jnp, on_device
 from cnpc.control.base import Compiled, Diagnostics, kanayama_law, robot_frame_error, speed_estimate
+from cnpc.control.feedforward import repeat_last
+from cnpc.control.track import bucket
 from cnpc.robot import RobotParams, inverse_dynamics
 from cnpc.settings import Settings
 from cnpc.trajectory import Reference
@@ -186,10 +188,17 @@ class KanayamaController:
     @float64
     def compiled(self, state: KanayamaState, vectorised: bool = False) -> Compiled:
         """The step as `pure_step`, for the compiled loop; the gains travel as an argument (the same step
-        serves under vmap: ``vectorised`` changes nothing)."""
+        serves under vmap: ``vectorised`` changes nothing).
+
+        The reference's rows are repeated on to a multiple of `cnpc.control.track.TRACK_BUCKET`, as the
+        predictive step's track is: their shape is part of what the loop is compiled for, and the rows past
+        the reference's end are read only by the samples the loop's last chunk runs and drops.
+        """
         ref = state.reference
         ahead = np.minimum(np.arange(ref.samples) + 1, ref.samples - 1)  # `Reference.window(k, 1)[-1]`
-        args = tuple(on_device(a, np.float64) for a in (ref.pose, ref.v[ahead], ref.w[ahead], self.gains))
+        extra = bucket(ref.samples) - ref.samples
+        rows = (repeat_last(a, extra) for a in (ref.pose, ref.v[ahead], ref.w[ahead]))
+        args = tuple(on_device(a, np.float64) for a in (*rows, self.gains))
         carry = (on_device(state.last_pose), on_device(state.last_torques), on_device(state.started))
         return Compiled(step_function(self.robot, self.sample_time), args, carry, Diagnostics.of, restart)
 

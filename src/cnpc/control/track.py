@@ -30,6 +30,15 @@ TRACK_BUCKET = 256
 """A padded track's length is a multiple of this: references of similar lengths share one compiled step."""
 
 
+def bucket(rows: int) -> int:
+    """The length ``rows`` rows are padded to: the next multiple of `TRACK_BUCKET`.
+
+    >>> bucket(100), bucket(256), bucket(257)
+    (256, 256, 512)
+    """
+    return -(-rows // TRACK_BUCKET) * TRACK_BUCKET
+
+
 def pad_track(reference: Any, robot: Any, extra: int) -> Track:
     """The reference carried on for at least ``extra`` samples at its last speeds, so the last horizons see a path.
 
@@ -43,7 +52,7 @@ def pad_track(reference: Any, robot: Any, extra: int) -> Track:
     comparators use) asked for two things at once, and the neural methodology's speed rang over the last
     2 s of every run.
     """
-    extra = -(-(reference.samples + extra) // TRACK_BUCKET) * TRACK_BUCKET - reference.samples
+    extra = bucket(reference.samples + extra) - reference.samples
     ts, v, w = reference.sample_time, float(reference.v[-1]), float(reference.w[-1])
     poses = [np.asarray(reference.pose[-1], dtype=float)]
     for _ in range(extra):
