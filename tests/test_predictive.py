@@ -67,6 +67,12 @@ def _problem(identifier, kind, k=3, **settings):
     return st["cfg"], predictive.problem(st["cfg"], st["state"], pose, jnp.asarray(k), st["track"]), st
 
 
+def _jacobian(residual):
+    """``p ↦ (∂r/∂p, r)`` as one compiled program: eagerly, forward mode dispatches each of the rollout's
+    operations on its own (tens of programs of one operation to compile, 3 s of a test's 4.5)."""
+    return jax.jit(lambda p: (jax.jacfwd(residual)(p), residual(p)))
+
+
 @pytest.mark.parametrize("kind", KINDS)
 def test_gradient_matches_finite_differences_of_the_cost(identifier, kind):
     _, prob, st = _problem(identifier, kind)
@@ -77,8 +83,8 @@ def test_gradient_matches_finite_differences_of_the_cost(identifier, kind):
         r = prob.residual(x)
         return 0.5 * r @ r
 
-    J = jax.jacfwd(prob.residual)(p)
-    grad = J.T @ prob.residual(p)  # what LM uses, against central differences of the cost
+    J, r = _jacobian(prob.residual)(p)
+    grad = J.T @ r  # what LM uses, against central differences of the cost
     h = 1e-6
     for i in range(p.shape[0]):
         e = jnp.zeros_like(p).at[i].set(h)
@@ -92,12 +98,12 @@ def test_thesis_gradient_is_the_one_step_blocks(identifier, kind):
     _, one_exact, st = _problem(identifier, kind, k=0, horizon=1, **kw)
     _, one_thesis, _ = _problem(identifier, kind, k=0, horizon=1, gradient="thesis", **kw)
     p = st["state"].p + 0.01
-    np.testing.assert_allclose(jax.jacfwd(one_thesis.residual)(p), jax.jacfwd(one_exact.residual)(p), atol=1e-10)
+    np.testing.assert_allclose(_jacobian(one_thesis.residual)(p)[0], _jacobian(one_exact.residual)(p)[0], atol=1e-10)
     _, five_exact, st = _problem(identifier, kind, k=0, horizon=5, **kw)
     _, five_thesis, _ = _problem(identifier, kind, k=0, horizon=5, gradient="thesis", **kw)
     p = st["state"].p + 0.01
-    np.testing.assert_allclose(five_thesis.residual(p), five_exact.residual(p))  # same cost
-    exact, thesis = jax.jacfwd(five_exact.residual)(p), jax.jacfwd(five_thesis.residual)(p)
+    (exact, r_exact), (thesis, r_thesis) = _jacobian(five_exact.residual)(p), _jacobian(five_thesis.residual)(p)
+    np.testing.assert_allclose(r_thesis, r_exact)  # same cost
     # Pose k+i+1 sees p only through τ(k+i): its 3 x n block is (∂q/∂τ)(∂τ/∂p), of rank 2 at most; the exact
     # one also carries p through the poses before it (and, for the PID and the inverse dynamics, through the
     # errors the law reads from them), rank 3.
