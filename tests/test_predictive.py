@@ -508,7 +508,7 @@ def test_the_padded_training_problem_is_the_references_followed_by_zeros(corners
     flat, unflat = feedforward._ravel(ff)
     targets = feedforward.reference_torques(ref.v, ref.w, ROBOT, 0.5)
     pose, padded_targets, weights = feedforward._padded(ref.pose, targets, corners)
-    assert pose.shape == (feedforward.BUCKET, 3) and np.array_equal(pose[: ref.samples], ref.pose)
+    assert pose.shape == (feedforward.SHORTEST, 3) and np.array_equal(pose[: ref.samples], ref.pose)
     own = np.stack([np.ones(ref.samples), feedforward.corner_weights(ref.samples, corners)], axis=1)
     scale = jnp.asarray([0.05, 0.05, 0.1])
     for stage in ("fit", "indirect"):

@@ -220,20 +220,23 @@ def repeat_last(a: np.ndarray, extra: int) -> np.ndarray:
 BUCKET = 10
 """`_padded`'s lengths are multiples of this: the thesis's references (100, 130, 65 samples) train bit for bit
 the networks they trained unpadded (16 moved two of them)."""
+SHORTEST = 40
+"""`_padded`'s least length: the short references of checks and tests (8 to 40 samples) share one training."""
 
 
 def _padded(pose: np.ndarray, targets: np.ndarray, corners: tuple[int, ...]) -> tuple[np.ndarray, ...]:
-    """Poses ``(K, 3)`` and torques ``(K, 2)`` repeated on to K_b, a multiple of `BUCKET`, and the samples'
-    weights in the two stages ``(K_b, 2)``: references of similar lengths share the compiled training.
+    """Poses ``(K, 3)`` and torques ``(K, 2)`` repeated on to K_b, a multiple of `BUCKET` and at least
+    `SHORTEST`, and the samples' weights in the two stages ``(K_b, 2)``: references of similar lengths share
+    the compiled training.
 
     Both stages are causal (a residual at k reads samples ≤ k + 1) and weigh samples from K − 1 on by 0.
 
     >>> pose, weights = _padded(np.zeros((3, 3)), np.zeros((3, 2)), ())[::2]
     >>> pose.shape, weights[:3].tolist(), float(weights[2:].sum())
-    ((10, 3), [[1.0, 1.0], [1.0, 1.0], [0.0, 0.0]], 0.0)
+    ((40, 3), [[1.0, 1.0], [1.0, 1.0], [0.0, 0.0]], 0.0)
     """
     samples = pose.shape[0]
-    extra = -(-samples // BUCKET) * BUCKET - samples
+    extra = max(SHORTEST, -(-samples // BUCKET) * BUCKET) - samples
     valid = (np.arange(samples + extra) < samples - 1).astype(float)
     corner = np.concatenate([corner_weights(samples, corners), np.zeros(extra)])
     return repeat_last(pose, extra), repeat_last(targets, extra), np.stack([valid, valid * corner], axis=1)
