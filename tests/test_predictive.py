@@ -13,7 +13,7 @@ from cnpc.control.base import robot_frame_error
 from cnpc.control.optimiser import gradient_steps, levenberg_marquardt
 from cnpc.control.registry import build_controller
 from cnpc.control.track import TRACK_BUCKET, pad_track
-from cnpc.identify import Identifier, IdentifierSettings, train
+from cnpc.identify import Identifier, IdentifierSettings, load_or_train, train
 from cnpc.pipeline import build_plant
 from cnpc.robot import RobotParams
 from cnpc.scenario import load_scenario
@@ -36,11 +36,10 @@ SMALL = IdentifierSettings(
 
 
 @pytest.fixture(scope="module")
-def identifier(tmp_path_factory) -> Identifier:
-    """A small identifier (seconds to train): enough for the maths, not for tracking figures."""
-    plant = build_plant(load_scenario({}))
-    ident, _, _ = train(plant, SMALL, 3)
-    return ident
+def identifier(_identifier_cache) -> Identifier:
+    """A small identifier (seconds to train): enough for the maths, not for tracking figures.  Trained once
+    for the session (its cache folder): each worker that runs a test of this module would train it again."""
+    return load_or_train(build_plant(load_scenario({})), SMALL, 3)
 
 
 def _controller(identifier, kind, samples=20, trajectory="lemniscate", **settings):
