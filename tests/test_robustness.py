@@ -36,9 +36,9 @@ from hypothesis import strategies as st
 import cnpc
 from cnpc.control.registry import needs_identifier
 from cnpc.errors import CnpcError
-from cnpc.identify import Identifier, IdentifierSettings, train
+from cnpc.identify import Identifier, IdentifierSettings
 from cnpc.output import load_metrics, read_trajectory
-from cnpc.robot import Disturbance, Plant, RobotParams
+from cnpc.robot import RobotParams
 
 EXAMPLES = int(os.environ.get("CNPC_FUZZ_EXAMPLES", "30"))
 FUZZ = settings(
@@ -333,12 +333,10 @@ def at_least_two_in_five_run():
 
 
 @pytest.fixture(scope="module")
-def identifier_file(tmp_path_factory):
-    fast = IdentifierSettings(
-        train_samples=40, test_samples=20, series_epochs=2, parallel_epochs=1, restarts=1, training="patterns"
-    )
-    ident, _, _ = train(Plant(RobotParams(), Disturbance(), 0.5), fast, 0)
-    return ident.save(tmp_path_factory.mktemp("ident") / "identifier.npz")
+def identifier_file(tmp_path_factory, default_identifier):
+    # The session's default identifier, which the suite trains once: a tiny one trained here compiled a training
+    # of its own shapes (9 s of this module's setup)
+    return default_identifier.save(tmp_path_factory.mktemp("ident") / "identifier.npz")
 
 
 json_values = st.recursive(
