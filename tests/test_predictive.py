@@ -7,7 +7,7 @@ import itertools
 import numpy as np
 import pytest
 
-from cnpc._jax import jax, jnp
+from cnpc._jax import jax, jit, jnp
 from cnpc.control import adaptive, feedforward, methods, predictive
 from cnpc.control.base import robot_frame_error
 from cnpc.control.optimiser import gradient_steps, levenberg_marquardt
@@ -69,7 +69,7 @@ def _problem(identifier, kind, k=3, **settings):
 def _jacobian(residual):
     """``p ↦ (∂r/∂p, r)`` as one compiled program: eagerly, forward mode dispatches each of the rollout's
     operations on its own (tens of programs of one operation to compile, 3 s of a test's 4.5)."""
-    return jax.jit(lambda p: (jax.jacfwd(residual)(p), residual(p)))
+    return jit(lambda p: (jax.jacfwd(residual)(p), residual(p)))  # as cnpc compiles (`cnpc._jax.jit`)
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -77,7 +77,7 @@ def test_gradient_matches_finite_differences_of_the_cost(identifier, kind):
     _, prob, st = _problem(identifier, kind)
     p = st["state"].p + 0.01
 
-    @jax.jit  # one program for the 2n evaluations (eagerly, each would trace and compile the rollout's scan)
+    @jit  # one program for the 2n evaluations (eagerly, each would trace and compile the rollout's scan)
     def cost(x):
         r = prob.residual(x)
         return 0.5 * r @ r
@@ -243,11 +243,12 @@ def test_one_buffer_gives_the_functions_outputs_bit_for_bit_as_numpy():
 
 
 def test_the_written_out_step_returns_numpy_in_one_buffer(identifier):
-    # ctrl.step calls predictive.jitted, a OneBuffer: the same values as the step's own jit, as NumPy arrays.
+    # ctrl.step calls predictive.jitted, a OneBuffer: the same values as the step's own jit (cnpc's, with its
+    # compile options: XLA's default emitters part from them in the last digits), as NumPy arrays.
     scenario, ctrl = _controller(identifier, "neural", samples=16)
     st = ctrl.reset(scenario.reference(), scenario.initial_pose)
     args = ((st["cfg"].values(), st["track"]), st["state"], np.asarray(scenario.initial_pose), 0)
-    want = jax.jit(predictive.step_function(st["cfg"].shape()))(*args)
+    want = jit(predictive.step_function(st["cfg"].shape()))(*args)
     got = predictive.jitted(st["cfg"].shape())(*args)
     for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
         assert isinstance(a, np.ndarray)
@@ -317,7 +318,7 @@ def test_the_pure_step_is_the_same_under_jit_and_vmap(identifier):
     tracks = jax.tree.map(stack, *[st["track"] for st, _ in runs])
     poses = jnp.stack([pose for _, pose in runs])
     # Compiled, as the batch runner runs it (eager, each of the step's operations would be dispatched batched).
-    batched = jax.jit(jax.vmap(lambda s, q, t: predictive.step(cfg, s, q, jnp.asarray(0), t)))(states, poses, tracks)
+    batched = jit(jax.vmap(lambda s, q, t: predictive.step(cfg, s, q, jnp.asarray(0), t)))(states, poses, tracks)
     for i in range(2):
         np.testing.assert_allclose(jitted[i][1], one_by_one[i][1], rtol=1e-9, atol=1e-12)  # XLA fuses differently
         np.testing.assert_allclose(batched[1][i], jitted[i][1], rtol=1e-9, atol=1e-12)
@@ -336,7 +337,7 @@ def test_the_velocity_law_5_214_makes_5_217_decrease():
     V = ½(e_x² + e_y²) + (1 − cos e_θ)/k_y never grows (5.221) and falls, from 10 random errors."""
     gains, v_r, w_r = (1.5, 25.0, 8.0), 0.2, 0.3
     law = methods.InverseDynamics(ROBOT, 0.5, gains, gains, gains)
-    command = jax.jit(law.command)  # one program for the 6000 evaluations, not 6000 eager dispatches of each op
+    command = jit(law.command)  # one program for the 6000 evaluations, not 6000 eager dispatches of each op
     z2 = jnp.zeros(2)
 
     def rates(x):  # x = [robot pose, reference pose]

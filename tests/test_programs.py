@@ -10,7 +10,7 @@ import pytest
 
 import cnpc
 from cnpc import programs
-from cnpc._jax import jax, jnp
+from cnpc._jax import jax, jit, jnp
 
 
 class Pair(NamedTuple):
@@ -26,7 +26,7 @@ def on_disk(monkeypatch):
 def _build(calls):
     def build():
         calls.append(1)
-        return jax.jit(lambda p, x: (Pair(p.b, p.a * x), {"sum": p.a.sum() + x}))
+        return jit(lambda p, x: (Pair(p.b, p.a * x), {"sum": p.a.sum() + x}))
 
     return build
 
@@ -52,6 +52,22 @@ def test_an_entry_is_written_once_read_back_and_rebuilt_when_damaged(on_disk, tm
     programs.compiled("pair v2", _build(calls), args, tmp_path)  # another description, another entry
     programs.compiled("pair v1", _build(calls), (Pair(jnp.arange(4.0), jnp.ones(2)), jnp.asarray(2.0)), tmp_path)
     assert len(calls) == 4 and len(list(tmp_path.iterdir())) == 3  # and other shapes too
+
+
+@pytest.mark.parametrize("disk", ["1", "0"])
+def test_cnpcs_programs_compile_with_its_options_and_a_nested_jit_without(monkeypatch, tmp_path, disk):
+    """`cnpc._jax.jit` hands `COMPILER_OPTIONS` to XLA when called from Python, and to no nested jit (which
+    JAX refuses them); `programs.compiled` too, on disk or in memory.  An option XLA does not know shows it."""
+    import cnpc._jax
+
+    monkeypatch.setattr(cnpc._jax, "COMPILER_OPTIONS", {"xla_cpu_no_such_option": True})
+    monkeypatch.setenv("CNPC_JAX_CACHE", disk)
+    double = jit(lambda x: 2 * x)
+    assert float(jax.jit(lambda x: double(x) + 1)(1.0)) == 3.0  # nested: the outer jit's options, none
+    with pytest.raises(Exception, match="No such compile option"):
+        double(1.0)
+    with pytest.raises(Exception, match="No such compile option"):
+        programs.compiled(f"double {disk}", lambda: jit(lambda x: 2 * x), (jnp.asarray(1.0),), tmp_path)
 
 
 def test_with_the_disk_cache_off_a_program_is_compiled_once_a_process(monkeypatch, tmp_path):

@@ -30,6 +30,14 @@ JAX's own, bit for bit.
 array or a Python scalar by an eager primitive (``jnp.asarray``, ``jnp.zeros``), a
 small program compiled per shape and dtype.
 
+`jit` is ``jax.jit`` with XLA's compile options for cnpc's programs
+(`COMPILER_OPTIONS`): on the jaxlib release where it was measured, XLA's CPU
+backend emits their kernels by its elemental emitters instead of its fusion
+emitters, and the thesis cases' loops compiled in about half the time
+(docs/architecture.md, *Compile time*; ``CNPC_FAST_COMPILE=0`` keeps XLA's
+defaults).  The options are per program: a user's own programs keep XLA's
+defaults.
+
 `OneBuffer` calls a jitted function so that its outputs come back as one
 buffer: XLA's CPU client makes each output an array of its own, and the
 predictive step's new state and figures are some fifty of them.
@@ -45,9 +53,37 @@ from typing import Any, TypeVar
 
 import jax
 import jax.numpy as jnp
+import jaxlib
 import numpy as np
 
 F = TypeVar("F", bound=Callable[..., Any])
+
+# XLA's CPU fusion emitters (its default on jaxlib 0.10) compile the small scalar kernels of cnpc's loops
+# about twice as slowly as its elemental emitters; the option exists on the releases named here, and
+# a release without it would refuse every program ("No such compile option"), so no other release gets it.
+_ELEMENTAL_EMITTERS = {"xla_cpu_use_fusion_emitters": False}
+_MEASURED_ON = ((0, 10),)
+
+
+def _compiler_options(version: str, fast_compile: str = "1") -> dict[str, Any]:
+    """The compile options for a jaxlib of ``version``: the elemental emitters where measured, else none.
+
+    ``fast_compile`` is ``$CNPC_FAST_COMPILE``: ``"0"`` keeps XLA's defaults, whose loops compile in about
+    twice the time and ran the default loop 15-20 % faster here (docs/architecture.md, *Compile time*).
+
+    Examples
+    --------
+    >>> _compiler_options("0.10.2"), _compiler_options("0.11.0"), _compiler_options("0.4.30")
+    ({'xla_cpu_use_fusion_emitters': False}, {}, {})
+    >>> _compiler_options("0.10.2", fast_compile="0")
+    {}
+    """
+    release = tuple(int(part) for part in version.split(".")[:2])
+    return dict(_ELEMENTAL_EMITTERS) if fast_compile != "0" and release in _MEASURED_ON else {}
+
+
+COMPILER_OPTIONS = _compiler_options(jaxlib.__version__, os.environ.get("CNPC_FAST_COMPILE", "1"))
+"""XLA's compile options for every program cnpc compiles (`jit`, `cnpc.programs.compiled`)."""
 
 
 def default_cache_dir() -> Path:
@@ -58,6 +94,52 @@ def default_cache_dir() -> Path:
     if "CNPC_CACHE_DIR" in os.environ:
         return Path(os.environ["CNPC_CACHE_DIR"])
     return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "cnpc"
+
+
+try:  # whether no trace is under way: JAX refuses compile options on a jit nested in another's trace
+    from jax._src.core import trace_state_clean as _top_level
+except ImportError:  # a JAX without it: every program compiles with XLA's defaults
+
+    def _top_level() -> bool:
+        return False
+
+
+class _Jitted:
+    """A function jitted twice: with `COMPILER_OPTIONS` where it is called from Python, plainly inside a trace."""
+
+    def __init__(self, function: Callable[..., Any], kwargs: dict[str, Any]) -> None:
+        self.plain = jax.jit(function, **kwargs)
+        self._top = jax.jit(function, compiler_options=COMPILER_OPTIONS, **kwargs) if COMPILER_OPTIONS else self.plain
+        functools.update_wrapper(self, function)
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        return (self._top if _top_level() else self.plain)(*args, **kwargs)
+
+    def lower(self, *args: Any, **kwargs: Any) -> Any:
+        """The top-level program lowered for ``args`` (``jax.jit(...).lower``): its ``compile()`` takes the options."""
+        return self._top.lower(*args, **kwargs)
+
+
+def jit(function: Callable[..., Any] | None = None, **kwargs: Any) -> Any:
+    """``jax.jit(function, **kwargs)``, compiled with `COMPILER_OPTIONS` when called from Python; a decorator
+    too, bare or with arguments.
+
+    Inside another function's trace (a scan's body, an outer jit, an eager ``vmap``), it is the plain
+    ``jax.jit``: the outer program is what XLA compiles, with the outer's options.  ``.plain`` is the plain
+    jit at every level (what `jax.export` takes).
+
+    Examples
+    --------
+    >>> use_float64()
+    >>> @jit(static_argnums=1)
+    ... def scaled(x, k):
+    ...     return k * x
+    >>> float(scaled(2.0, 3)), float(jax.jit(lambda x: scaled(x, 2))(1.5))
+    (6.0, 3.0)
+    """
+    if function is None:
+        return functools.partial(jit, **kwargs)
+    return _Jitted(function, kwargs)
 
 
 def float64(function: F) -> F:
@@ -132,7 +214,7 @@ class OneBuffer:
         def packed(*args: Any) -> Any:
             return jnp.concatenate([jnp.ravel(x).astype(jnp.float64) for x in jax.tree.leaves(function(*args))])
 
-        self._function, self._packed = function, jax.jit(packed)
+        self._function, self._packed = function, jit(packed)
         self._layout: tuple | None = None  # the tree; a leaf's (start, end, shape, dtype to cast to or None)
 
     def __call__(self, *args: Any) -> Any:
@@ -201,5 +283,5 @@ def inherit_compilation_cache() -> None:
         use_compilation_cache()
 
 
-__all__ = ["OneBuffer", "clip", "default_cache_dir", "float64", "inherit_compilation_cache", "jax", "jnp", "maximum",
-           "minimum", "on_device", "use_compilation_cache", "use_float64"]  # fmt: skip
+__all__ = ["COMPILER_OPTIONS", "OneBuffer", "clip", "default_cache_dir", "float64", "inherit_compilation_cache", "jax",
+           "jit", "jnp", "maximum", "minimum", "on_device", "use_compilation_cache", "use_float64"]  # fmt: skip

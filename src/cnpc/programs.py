@@ -30,7 +30,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-from cnpc._jax import default_cache_dir, jax
+from cnpc._jax import default_cache_dir, jax, jit
 from cnpc.pending import made_once, write_whole
 
 FOLDER = "programs"
@@ -103,7 +103,8 @@ def compiled(description: str, build: Callable[[], Any], args: tuple, folder: Pa
     description : str
         What the program was built for, the same in every process for the same program (see `describe`).
     build : callable
-        Returns the jitted function; called only when no entry can be read.
+        Returns the function jitted by `cnpc._jax.jit` (compiled with its options); called only when no
+        entry can be read.
     args : tuple
         Example arguments (their structure, shapes and dtypes are compiled for).
     folder : Path, optional
@@ -132,9 +133,9 @@ def compiled(description: str, build: Callable[[], Any], args: tuple, folder: Pa
         except Exception:  # absent, damaged or from another format: derived data, built again
             program = None
         if program is None:
-            program = export.export(build())(*args)
+            program = export.export(build().plain)(*args)
             _write(path, program.serialize())
-        return _keep(key, jax.jit(program.call).lower(*args).compile())
+        return _keep(key, jit(program.call).lower(*args).compile())
 
 
 def _keep(key: str, executable: Any) -> Any:

@@ -40,7 +40,7 @@ from typing import Any, Literal, NamedTuple
 import numpy as np
 from pydantic import Field
 
-from cnpc._jax import float64, jax, jnp
+from cnpc._jax import float64, jax, jit, jnp
 from cnpc.errors import PlantError
 from cnpc.settings import Settings
 
@@ -297,7 +297,7 @@ def make_step(
     ±max_speed after every sub-step, a projection that models the servo's
     speed limit to within one sub-step.
     """
-    return jax.jit(plant_map(robot, disturbance, sample_time, integrator, substeps, robot.limit_wheel_speed))
+    return jit(plant_map(robot, disturbance, sample_time, integrator, substeps, robot.limit_wheel_speed))
 
 
 class PlantParams(NamedTuple):

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from cnpc import programs
-from cnpc._jax import float64, jax, jnp, on_device
+from cnpc._jax import float64, jax, jit, jnp, on_device
 from cnpc.control.base import Compiled, Controller, Diagnostics
 from cnpc.geometry import Obstacle
 from cnpc.record import Record
@@ -150,7 +150,7 @@ def _chunk_runner(plant_step: Callable, step: Callable, sample_time: float, leng
     def run(args: Any, carry: Any, state: jnp.ndarray, first: jnp.ndarray) -> tuple:
         return scan(args, None, carry, state, first)
 
-    return jax.jit(run)
+    return jit(run)
 
 
 def check_torques(taus: np.ndarray, sample_time: float) -> None:

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from cnpc import programs
-from cnpc._jax import float64, jax, on_device
+from cnpc._jax import float64, jax, jit, on_device
 from cnpc.batch.draws import PLANT_KEYS, POSE_KEY, Vary, draws, setting
 from cnpc.errors import CnpcError, ScenarioError, one_line
 from cnpc.metrics import compute_metrics
@@ -215,7 +215,7 @@ def _prepared(key: str) -> tuple[Scenario, Any, Any]:
 @lru_cache(maxsize=8)
 def _restarts(restart: Callable) -> Callable:
     """``restart`` mapped over a batch of poses, jitted (once per controller kind)."""
-    return jax.jit(jax.vmap(restart, (None, 0)))
+    return jit(jax.vmap(restart, (None, 0)))
 
 
 @lru_cache(maxsize=8)
@@ -223,7 +223,7 @@ def _vmapped(plant_step: Callable, step: Callable, sample_time: float, length: i
     """`chunk_scan` mapped over a chunk's runs, jitted, built once per combination (as `simulate`'s one-run
     loop is): a new ``jax.jit`` each call would be traced and compiled again each call wherever
     `programs.compiled` keeps nothing (``CNPC_JAX_CACHE=0``)."""
-    return jax.jit(jax.vmap(chunk_scan(plant_step, step, sample_time, length), (None, 0, 0, 0, None)))
+    return jit(jax.vmap(chunk_scan(plant_step, step, sample_time, length), (None, 0, 0, 0, None)))
 
 
 def _plant(side: Scenario, member: dict[str, Any]) -> tuple[Any, Any]:

@@ -48,7 +48,7 @@ from jax.flatten_util import ravel_pytree
 from pydantic import Field
 
 from cnpc import programs
-from cnpc._jax import clip, jax, jnp, on_device
+from cnpc._jax import clip, jax, jit, jnp, on_device
 from cnpc.control.base import robot_frame_error, speed_estimate
 from cnpc.control.optimiser import levenberg_marquardt
 from cnpc.identify.model import save_npz
@@ -286,7 +286,7 @@ def _program(function: Any, args: tuple, **settings: Any) -> Any:
     of which the arithmetic is 0.45-0.85 s).
     """
     bound = partial(function, **settings)
-    return programs.compiled(f"feedforward {programs.describe(bound)}", lambda: jax.jit(bound), args)
+    return programs.compiled(f"feedforward {programs.describe(bound)}", lambda: jit(bound), args)
 
 
 def _host_ravel(params: MlpParams) -> tuple[jnp.ndarray, Any]:

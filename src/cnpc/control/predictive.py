@@ -84,7 +84,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from cnpc._jax import OneBuffer, clip, jax, jnp, maximum
+from cnpc._jax import OneBuffer, clip, jax, jit, jnp, maximum
 from cnpc.control import feedforward as ffw
 from cnpc.control.base import robot_frame_error, speed_estimate
 from cnpc.control.limits import SpeedLimits
@@ -471,7 +471,7 @@ def step_function(shape: Config) -> Any:
 @lru_cache(maxsize=32)
 def jitted(shape: Config) -> Any:
     """`step_function` of ``shape`` jit-compiled, its outputs in NumPy (`OneBuffer`; the written-out loop's step)."""
-    return OneBuffer(jax.jit(step_function(shape)))
+    return OneBuffer(jit(step_function(shape)))
 
 
 def compiled_step(cfg: Config) -> Any:

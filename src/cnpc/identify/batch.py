@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from cnpc._jax import jax, jnp
+from cnpc._jax import jax, jit, jnp
 from cnpc.identify.model import initial_model
 from cnpc.identify.parallel import window_weights
 from cnpc.identify.patterns import Patterns, features, pose_mse
@@ -89,7 +89,7 @@ def _rows(stage: str, form, ts, window, model, flat, shapes, data, weights) -> t
     return rows, preds, states
 
 
-@partial(jax.jit, static_argnums=(0, 1, 2, 3, 6))
+@partial(jit, static_argnums=(0, 1, 2, 3, 6))
 def _cost(stage, form, ts, window, model, flat, shapes, data, weights, starts) -> tuple:
     """‖r‖² of the stage at ``flat`` (every pattern or window) and its MSE (4.10), m² + rad².
 
@@ -106,7 +106,7 @@ def _cost(stage, form, ts, window, model, flat, shapes, data, weights, starts) -
     return jnp.sum(r**2), jnp.mean(jnp.sum(err**2, axis=-1))
 
 
-@partial(jax.jit, static_argnums=(0, 1, 2, 3, 6, 10))
+@partial(jit, static_argnums=(0, 1, 2, 3, 6, 10))
 def _normal_equations(stage, form, ts, window, model, flat, shapes, data, weights, starts, stride) -> tuple:
     """(JᵀJ, Jᵀr) of the stage at ``flat`` on every ``stride``-th pattern or window."""
     rows, _, _ = _rows(stage, form, ts, window, model, flat, shapes, data, weights)
@@ -116,7 +116,7 @@ def _normal_equations(stage, form, ts, window, model, flat, shapes, data, weight
     return jac.T @ jac, r @ jac  # not jac.T @ r, which XLA CPU ran twice as slowly (docs/thesis.md, D18a)
 
 
-@jax.jit
+@jit
 def _damped_step(hessian: jnp.ndarray, gradient: jnp.ndarray, damping: float) -> jnp.ndarray:
     """δ of (JᵀJ + λ diag(JᵀJ)) δ = −Jᵀr (the diagonal floored at 1e-9 of its largest entry)."""
     d = jnp.diag(hessian)

@@ -18,7 +18,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import Field, ValidationError
 
-from cnpc._jax import float64, jax, jnp, on_device
+from cnpc._jax import float64, jax, jit, jnp, on_device
 from cnpc.errors import CnpcError
 from cnpc.identify.patterns import Patterns, features
 from cnpc.identify.settings import IdentifierSettings
@@ -176,7 +176,7 @@ def _check_shapes(path: Path, form: posture.Form, model: posture.PostureModel) -
         raise IdentifierError(f"{path}: corrupt identifier file (a normalisation spread is not positive)")
 
 
-@partial(jax.jit, static_argnums=(0, 1))
+@partial(jit, static_argnums=(0, 1))
 def rollout_jit(form, ts, model, state, q_prev, q, tau_prev, taus) -> tuple[jnp.ndarray, ElmanState]:
     """`cnpc.nn.posture.rollout`, jit-compiled once per form and Ts."""
     return posture.rollout(form, ts, model, state, q_prev, q, tau_prev, taus)

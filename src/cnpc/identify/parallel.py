@@ -18,7 +18,7 @@ from functools import partial
 
 import numpy as np
 
-from cnpc._jax import jax, jnp
+from cnpc._jax import jax, jit, jnp
 from cnpc.identify.patterns import Patterns, features, pose_mse
 from cnpc.identify.series import Progress, annealed, series_states, sgd, zeros_like
 from cnpc.identify.settings import IdentifierSettings
@@ -36,7 +36,7 @@ def one_step_pose_loss(
     return 0.5 * jnp.sum(((pred - q_next) / posture.pose_scale(m)) ** 2), (pred, new_state)
 
 
-@partial(jax.jit, static_argnums=(0, 1, 6))  # momentum static: see `sgd`
+@partial(jit, static_argnums=(0, 1, 6))  # momentum static: see `sgd`
 def thesis_parallel_epoch(form: posture.Form, ts: float, model, velocity, data, rate: float, momentum: float) -> tuple:
     """The thesis's parallel stage: a free run, one-step back-propagation at each sample."""
 
@@ -104,7 +104,7 @@ def epoch_plans(count: int, window: int, batch: int, stride: int) -> list[tuple[
     return [batched(starts[offset::stride], -(-batch // stride), size) for offset in range(stride)]
 
 
-@partial(jax.jit, static_argnums=(0, 1, 2, 11))  # momentum static: see `sgd`
+@partial(jit, static_argnums=(0, 1, 2, 11))  # momentum static: see `sgd`
 def window_epoch(
     form: posture.Form, ts: float, window: int, model, velocity, data, states, starts, mask, weights, rate, momentum
 ) -> tuple:

@@ -8,7 +8,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from cnpc._jax import jax, jnp, on_device
+from cnpc._jax import jax, jit, jnp, on_device
 from cnpc.nn import posture
 from cnpc.nn.excitation import Excitation
 
@@ -65,7 +65,7 @@ class Features(NamedTuple):
     """``(K, 3)``: `cnpc.nn.posture.Form.raw_target`."""
 
 
-@partial(jax.jit, static_argnums=(0, 1))
+@partial(jit, static_argnums=(0, 1))
 def features(form: posture.Form, ts: float, data: tuple) -> Features:
     """The `Features` of the patterns ``data`` (`Patterns.device_arrays`) for ``form`` at sample time ``ts``."""
     q_prev, q, tau_prev, tau, q_next = data

@@ -13,7 +13,7 @@ from functools import partial
 
 import numpy as np
 
-from cnpc._jax import jax, jnp, on_device
+from cnpc._jax import jax, jit, jnp, on_device
 from cnpc.identify.model import initial_model
 from cnpc.identify.patterns import Features, Patterns, features, pose_mse
 from cnpc.identify.settings import IdentifierSettings
@@ -62,14 +62,14 @@ def _cells(model: posture.PostureModel, inputs: jnp.ndarray) -> tuple:
     return outputs, states
 
 
-@partial(jax.jit, static_argnums=(0, 1))
+@partial(jit, static_argnums=(0, 1))
 def series_pass(form: posture.Form, ts: float, model: posture.PostureModel, data: tuple) -> tuple:
     """Series-parallel forward pass: one-step predictions and the state before each pattern."""
     outputs, states = _cells(model, features(form, ts, data).inputs)
     return jax.vmap(form.compose)(data[1], outputs * model.out_std + model.out_mean), states
 
 
-@jax.jit
+@jit
 def series_states(model: posture.PostureModel, inputs: jnp.ndarray) -> ElmanState:
     """The recurrent state before each pattern of a series-parallel pass on `Features.inputs` ``(K, ni)``."""
     return _cells(model, inputs)[1]
@@ -85,7 +85,7 @@ def output_error(model: posture.PostureModel, state: ElmanState, g: jnp.ndarray,
     return out - (target - model.out_mean) / model.out_std, new_state, out
 
 
-@partial(jax.jit, static_argnames="momentum")
+@partial(jit, static_argnames="momentum")
 def series_epoch(model: posture.PostureModel, velocity, data: Features, rate: float, momentum: float) -> tuple:
     """One epoch of Appendix D on the patterns' `Features`: per-pattern updates in order, the state carried along.
 
@@ -133,7 +133,7 @@ def best_draw(settings: IdentifierSettings, patterns: Patterns, ts: float, seed:
     return int(np.argmin(np.where(np.isfinite(scores), scores, np.inf)))
 
 
-@partial(jax.jit, static_argnames="momentum")
+@partial(jit, static_argnames="momentum")
 def _draws_epoch(models, velocity, data: Features, rate: float, momentum: float) -> tuple:
     """`series_epoch` of every draw at once (the leading axis of ``models`` and ``velocity``)."""
     return jax.vmap(lambda m, v: series_epoch(m, v, data, rate, momentum))(models, velocity)

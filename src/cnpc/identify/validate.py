@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from cnpc._jax import float64, jax, jnp
+from cnpc._jax import float64, jax, jit, jnp
 from cnpc.geometry import mean_speeds
 from cnpc.identify.model import rollout_jit
 from cnpc.identify.patterns import Patterns
@@ -44,7 +44,7 @@ def window_error(form: posture.Form, ts: float, window: int, model, data, states
     return window_run(form, ts, window, model, data, states, s) - jax.lax.dynamic_slice_in_dim(data[4], s, window)
 
 
-@partial(jax.jit, static_argnums=(0, 1, 2))
+@partial(jit, static_argnums=(0, 1, 2))
 def window_predictions(form: posture.Form, ts: float, window: int, model, data, states, starts) -> jnp.ndarray:
     """Free runs of ``window`` samples from the measured history at each start: (S, window, 3)."""
     return jax.vmap(lambda s: window_run(form, ts, window, model, data, states, s))(starts)

@@ -24,7 +24,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import Field, model_validator
 
-from cnpc._jax import float64, jax, jnp
+from cnpc._jax import float64, jax, jit, jnp
 from cnpc.geometry import wrap_angle
 from cnpc.robot import Plant, PlantError, RobotParams, inverse_dynamics
 from cnpc.settings import Settings
@@ -197,7 +197,7 @@ def _run(step: Callable, robot: RobotParams, ts: float, closed: bool, gain: floa
         s = step(s, tau, k * ts)
         return s, (s, tau)
 
-    @jax.jit
+    @jit
     def run(state: jnp.ndarray, k0: int, drawn: jnp.ndarray) -> tuple:
         return jax.lax.scan(body, state, (k0 + jnp.arange(drawn.shape[0]), drawn))
 
