@@ -164,8 +164,11 @@ def test_a_run_with_a_planner_reports_its_detours():
     assert replan["planned_samples"] >= replan["replaced"]
     assert metrics["obstacles"]["collisions"] == 0
     assert set(replan["window_mse"]) == {"x", "y", "theta"} and len(metrics["compute"]["planning_ms"]) == 1
-    assert cnpc.run({**scenario, "planner": {}}).metrics["replans"][0]["method"] == "pso"  # the default
-    assert cnpc.run({**scenario, "planner": {"method": "none"}}).metrics["replans"] == []
+    # The planner's default and its off switch, tracked by Kanayama's law: what is re-planned comes before the
+    # run and is the same whichever controller tracks it (the default's would train a network for each plan).
+    quick = {**scenario, "controller": {"kind": "kanayama"}}
+    assert cnpc.run({**quick, "planner": {}}).metrics["replans"][0]["method"] == "pso"  # the default
+    assert cnpc.run({**quick, "planner": {"method": "none"}}).metrics["replans"] == []
 
 
 def test_cnpc_plan_writes_the_plan_and_its_plot(tmp_path):
