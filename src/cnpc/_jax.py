@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import functools
 import os
+import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
@@ -75,11 +76,12 @@ def _compiler_options(version: str, fast_compile: str = "1") -> dict[str, Any]:
     --------
     >>> _compiler_options("0.10.2"), _compiler_options("0.11.0"), _compiler_options("0.4.30")
     ({'xla_cpu_use_fusion_emitters': False}, {}, {})
-    >>> _compiler_options("0.10.2", fast_compile="0")
-    {}
+    >>> _compiler_options("0.10.2", fast_compile="0"), _compiler_options("0.10rc1"), _compiler_options("dev")
+    ({}, {'xla_cpu_use_fusion_emitters': False}, {})
     """
-    release = tuple(int(part) for part in version.split(".")[:2])
-    return dict(_ELEMENTAL_EMITTERS) if fast_compile != "0" and release in _MEASURED_ON else {}
+    release = re.match(r"(\d+)\.(\d+)", version)
+    measured = release is not None and (int(release[1]), int(release[2])) in _MEASURED_ON
+    return dict(_ELEMENTAL_EMITTERS) if fast_compile != "0" and measured else {}
 
 
 COMPILER_OPTIONS = _compiler_options(jaxlib.__version__, os.environ.get("CNPC_FAST_COMPILE", "1"))
