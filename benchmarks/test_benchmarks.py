@@ -128,7 +128,7 @@ def test_predictive_compile(benchmark):
     """The one-time compilation of the neural methodology's step (N = 5), apart from the step itself."""
     from functools import partial
 
-    from cnpc._jax import jax, jnp
+    from cnpc._jax import jit, jnp
     from cnpc.control import predictive
     from cnpc.control.registry import build_controller
 
@@ -138,7 +138,7 @@ def test_predictive_compile(benchmark):
     args = (st["state"], jnp.asarray(scenario.initial_pose), jnp.asarray(0), st["track"])
 
     def compile_once():
-        jax.jit(partial(predictive.step, st["cfg"])).lower(*args).compile()  # the numbers as constants
+        jit(partial(predictive.step, st["cfg"])).lower(*args).compile()  # the numbers as constants, cnpc's options
 
     benchmark.pedantic(compile_once, rounds=3, iterations=1)
 
@@ -193,7 +193,7 @@ def test_identifier_training(benchmark, plant_for_identifier, settings):
 
 def test_online_update(benchmark, plant_for_identifier):
     """The loop's on-line identifier update (`IdentifierPredictor.learn`), jitted, one pattern."""
-    from cnpc._jax import jax, jnp
+    from cnpc._jax import jax, jit, jnp
     from cnpc.control.predictor import IdentifierPredictor
     from cnpc.identify import IdentifierSettings, train
 
@@ -201,7 +201,7 @@ def test_online_update(benchmark, plant_for_identifier):
     ident, _, data = train(plant_for_identifier, fast, 0)
     predictor = IdentifierPredictor(ident.form, ident.sample_time)
     args = [jnp.asarray(a[10]) for a in data["test"].arrays()]
-    learn = jax.jit(predictor.learn)
+    learn = jit(predictor.learn)  # as cnpc compiles it
     s = predictor.init_state(ident.model)
 
     def update():
