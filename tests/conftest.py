@@ -6,6 +6,7 @@ import gc
 import os
 import sys
 import tempfile
+from collections.abc import Callable
 
 import pytest
 from hypothesis import settings
@@ -67,6 +68,34 @@ def pytest_configure(config: pytest.Config) -> None:
     os.environ["CNPC_CACHE_DIR"] = folder.name
     config.add_cleanup(folder.cleanup)
     config.add_cleanup(lambda: os.environ.pop("CNPC_CACHE_DIR", None))
+    if getattr(config.option, "numprocesses", None):  # after the folder's cleanup is registered: runs before it
+        config.add_cleanup(_warm_the_default_run())
+
+
+_WARM = "import cnpc; cnpc.use_compilation_cache(); cnpc.run({})"
+
+
+def _warm_the_default_run() -> Callable[[], None]:
+    """Start the default scenario's run in a process of its own, in the run's cache folder; return its stop.
+
+    Its identifier, its reference's feedforward network and its loop are what the first tests of several
+    modules need: the first to miss one trains or compiles it and every other waits for that
+    (`cnpc.pending.made_once`).  A worker waiting so sat idle, 15-20 s of one core of a run here (a
+    planner test waited 20 s for the identifier the other worker was training).  Begun with the run, in
+    the controller process's otherwise idle wait, the work is the same and nobody waits on a core that
+    computes nothing.  The tests stay independent of it: each one trains what it misses, as before, and a
+    failure here shows only as time.
+    """
+    import subprocess
+
+    child = subprocess.Popen([sys.executable, "-c", _WARM], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+    def stop() -> None:
+        child.terminate()
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            child.wait(timeout=30)
+
+    return stop
 
 
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
