@@ -73,6 +73,25 @@ def test_bad_input_exits_2_with_one_line_and_no_output(tmp_path, args, message):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_a_refusal_comes_before_jax_is_imported(tmp_path):
+    """Loading and checking a scenario, a folder or an argument needs no JAX (`cnpc._jax` imports it at its
+    first use): each command's refusal costs the interpreter's start and cnpc's checks, 0.4 s here, not the
+    1.3 s of JAX's import besides."""
+    refusals = [["run", "--set", "robot.mass=-1"], ["identify", "--set", "identifier.hidden=0"], ["plan", "no.toml"],
+                ["compare", "--set", "robot.colour=1"], ["sweep", "--grid", "robot.mass=-1"],
+                ["batch", "--runs", "2", "--set", "robot.mass=-1"], ["reproduce", "--set", "robot.mass=-1"],
+                ["export", "boebot", "no-such-run"], ["show", "no-such-run"]]  # fmt: skip
+    script = (
+        "import sys\nfrom cnpc.cli import main\n"
+        f"codes = [main(args) for args in {refusals!r}]\n"
+        "print(codes, 'jax' in sys.modules)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert done.stdout.strip() == f"{[2] * len(refusals)} False", done.stdout + done.stderr
+    assert done.stderr.count("error: ") == len(refusals) and "Traceback" not in done.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_bad_files_exit_2(tmp_path):
     (tmp_path / "broken.toml").write_text("[robot\nmass = 1\n")
     (tmp_path / "typed.toml").write_text("[simulation]\nsamples = 'many'\n")

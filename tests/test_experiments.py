@@ -134,6 +134,16 @@ def test_compare_and_sweep_write_their_tables_and_plot(tmp_path):
     assert [f["metrics.samples"] for f in frame] == [10, 14]
 
 
+@pytest.mark.parametrize("command", [["compare"], ["sweep", "--grid", "robot.inertia=0.3,0.4"]])
+def test_a_bad_set_is_one_line_not_a_table_of_failed_rows(tmp_path, command):
+    """Every run would be refused: the command refuses (status 2, one line, nothing written) instead of
+    writing a table whose every row is the same error."""
+    done = cnpc_cli(*command, "--set", "robot.mass=-1", "--out", "out", cwd=tmp_path)
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and lines == ["error: robot.mass: must be >= 0.001 (got -1)"], done.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_a_bad_grid_is_refused(tmp_path):
     done = cnpc_cli("sweep", "--grid", "controller.horizon", cwd=tmp_path)
     assert done.returncode == 2 and done.stderr.startswith("error: --grid") and "Traceback" not in done.stderr

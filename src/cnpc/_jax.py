@@ -46,18 +46,65 @@ predictive step's new state and figures are some fifty of them.
 from __future__ import annotations
 
 import functools
+import importlib
+import importlib.metadata
 import os
 import re
+import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
-import jax
-import jax.numpy as jnp
-import jaxlib
 import numpy as np
 
+if TYPE_CHECKING:
+    import jax
+    import jax.numpy as jnp
+
 F = TypeVar("F", bound=Callable[..., Any])
+
+
+class _Deferred:
+    """The module ``name``, imported at the first use of one of its attributes.
+
+    Importing JAX takes about a second of a process's start here (0.8 s of a refused ``cnpc run``'s 1.3 s),
+    and loading and checking a scenario needs none of it: cnpc's modules take ``jax`` and ``jnp`` from here,
+    so the ``cnpc`` command refuses a bad scenario or argument before JAX is imported, and a module's
+    ``@jit`` is built at its first call (`jit`).  After the import an attribute costs one dictionary lookup
+    more than the module's own.
+    """
+
+    def __init__(self, name: str) -> None:
+        self._name = name
+
+    def __getattr__(self, attr: str) -> Any:
+        module = sys.modules.get(self._name) or importlib.import_module(self._name)
+        while _AT_IMPORT:  # each taken off before it runs: it may use JAX itself
+            _AT_IMPORT.pop(0)()
+        return getattr(module, attr)
+
+    def __repr__(self) -> str:
+        return f"<{self._name}, imported at its first use>"
+
+
+if not TYPE_CHECKING:
+    jax = _Deferred("jax")
+    jnp = _Deferred("jax.numpy")
+_AT_IMPORT: list[Callable[[], Any]] = []
+"""What `_when_imported` deferred: run at the first use of `jax` or `jnp` here."""
+
+
+def _when_imported(setting: Callable[[], Any]) -> None:
+    """Run ``setting`` (a change to JAX's configuration) now if JAX is imported, else at its first use here.
+
+    Every program cnpc compiles and every array it makes goes through `jax` or `jnp`, so a setting made so
+    is in place before JAX computes anything for cnpc.
+    """
+    if "jax" in sys.modules:
+        setting()
+    else:
+        _AT_IMPORT.append(setting)
+
 
 # XLA's CPU fusion emitters (its default on jaxlib 0.10) compile the small scalar kernels of cnpc's loops
 # about twice as slowly as its elemental emitters; the option exists on the releases named here, and
@@ -84,7 +131,15 @@ def _compiler_options(version: str, fast_compile: str = "1") -> dict[str, Any]:
     return dict(_ELEMENTAL_EMITTERS) if fast_compile != "0" and measured else {}
 
 
-COMPILER_OPTIONS = _compiler_options(jaxlib.__version__, os.environ.get("CNPC_FAST_COMPILE", "1"))
+def _jaxlib_version() -> str:
+    """jaxlib's release, read from its installed metadata (importing jaxlib would import its extension)."""
+    try:
+        return importlib.metadata.version("jaxlib")
+    except importlib.metadata.PackageNotFoundError:  # a build without metadata: the module says
+        return importlib.import_module("jaxlib").__version__
+
+
+COMPILER_OPTIONS = _compiler_options(_jaxlib_version(), os.environ.get("CNPC_FAST_COMPILE", "1"))
 """XLA's compile options for every program cnpc compiles (`jit`, `cnpc.programs.compiled`)."""
 
 
@@ -98,24 +153,39 @@ def default_cache_dir() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "cnpc"
 
 
-try:  # whether no trace is under way: JAX refuses compile options on a jit nested in another's trace
-    from jax._src.core import trace_state_clean as _top_level
-except ImportError:  # a JAX without it: every program compiles with XLA's defaults
-
-    def _top_level() -> bool:
-        return False
+@functools.cache
+def _trace_state_clean() -> Callable[[], bool]:
+    """Whether no trace is under way (JAX refuses compile options on a jit nested in another's trace)."""
+    try:
+        from jax._src.core import trace_state_clean
+    except ImportError:  # a JAX without it: every program compiles with XLA's defaults
+        return lambda: False
+    return trace_state_clean
 
 
 class _Jitted:
-    """A function jitted twice: with `COMPILER_OPTIONS` where it is called from Python, plainly inside a trace."""
+    """A function jitted twice: with `COMPILER_OPTIONS` where it is called from Python, plainly inside a trace.
+
+    Both jits are made at the first use (a call, `lower` or `plain`), not where a module decorates a function.
+    """
 
     def __init__(self, function: Callable[..., Any], kwargs: dict[str, Any]) -> None:
-        self.plain = jax.jit(function, **kwargs)
-        self._top = jax.jit(function, compiler_options=COMPILER_OPTIONS, **kwargs) if COMPILER_OPTIONS else self.plain
+        self._function, self._kwargs = function, kwargs
         functools.update_wrapper(self, function)
 
+    @functools.cached_property
+    def plain(self) -> Any:
+        """``jax.jit(function, **kwargs)``, without the options (what `jax.export` takes)."""
+        return jax.jit(self._function, **self._kwargs)
+
+    @functools.cached_property
+    def _top(self) -> Any:
+        if not COMPILER_OPTIONS:
+            return self.plain
+        return jax.jit(self._function, compiler_options=COMPILER_OPTIONS, **self._kwargs)
+
     def __call__(self, *args: Any, **kwargs: Any) -> Any:
-        return (self._top if _top_level() else self.plain)(*args, **kwargs)
+        return (self._top if _trace_state_clean()() else self.plain)(*args, **kwargs)
 
     def lower(self, *args: Any, **kwargs: Any) -> Any:
         """The top-level program lowered for ``args`` (``jax.jit(...).lower``): its ``compile()`` takes the options."""
@@ -166,7 +236,11 @@ def _weight(x: Any, ans: Any, y: Any) -> Any:
     return jnp.where(x == ans, jnp.where(y == ans, 0.5, 1.0), 0.0)
 
 
-def _extremum(op: Callable[[Any, Any], Any]) -> Any:
+@functools.cache
+def _extremum(name: str) -> Any:
+    """``jnp.maximum`` or ``jnp.minimum`` (by ``name``) with the derivative by selects, made at its first use."""
+    op = getattr(jnp, name)
+
     @jax.custom_jvp
     def extremum(x: Any, y: Any) -> Any:
         return op(x, y)
@@ -180,10 +254,14 @@ def _extremum(op: Callable[[Any, Any], Any]) -> Any:
     return extremum
 
 
-maximum = _extremum(jnp.maximum)
-maximum.__doc__ = "``jnp.maximum``, its derivative JAX's (½ each at a tie), written with selects (see the module)."
-minimum = _extremum(jnp.minimum)
-minimum.__doc__ = "``jnp.minimum``, its derivative JAX's (½ each at a tie), written with selects (see the module)."
+def maximum(x: Any, y: Any) -> Any:
+    """``jnp.maximum``, its derivative JAX's (½ each at a tie), written with selects (see the module)."""
+    return _extremum("maximum")(x, y)
+
+
+def minimum(x: Any, y: Any) -> Any:
+    """``jnp.minimum``, its derivative JAX's (½ each at a tie), written with selects (see the module)."""
+    return _extremum("minimum")(x, y)
 
 
 def clip(x: Any, lower: Any, upper: Any) -> Any:
@@ -271,12 +349,13 @@ def use_compilation_cache() -> None:
     # ``xla-lru``, not the ``xla`` of the unbounded cache before it: the bounded cache reads an access-time file
     # beside every entry when it evicts, and one entry without one (all of an older ``xla``) failed every later
     # write with a warning.
-    jax.config.update("jax_compilation_cache_dir", str(default_cache_dir() / "xla-lru"))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
-    # A bounded cache (the least recently used programs go past 2 GiB), and with a bound JAX takes a file lock
-    # round every read and write: without one, the workers of `cnpc compare` write and read the same entry at
-    # once, and a half-written entry is read back.
-    jax.config.update("jax_compilation_cache_max_size", 2 * 2**30)
+    options = {"jax_compilation_cache_dir": str(default_cache_dir() / "xla-lru"),
+               "jax_persistent_cache_min_compile_time_secs": 0.2,
+               # A bounded cache (the least recently used programs go past 2 GiB), and with a bound JAX takes a
+               # file lock round every read and write: without one, the workers of `cnpc compare` write and read
+               # the same entry at once, and a half-written entry is read back.
+               "jax_compilation_cache_max_size": 2 * 2**30}  # fmt: skip
+    _when_imported(lambda: [jax.config.update(name, value) for name, value in options.items()])
 
 
 def inherit_compilation_cache() -> None:

@@ -209,6 +209,23 @@ def _connect(address: str | None) -> None:
         start(address or None)
 
 
+def _refuse_if_none_loads(jobs: list) -> None:
+    """Refuse, with the first job's error, jobs none of whose scenarios load: a bad ``--set`` or scenario file
+    is one line and status 2, not a table of failed rows.  One job that loads is enough (a sweep's point or a
+    spec's scenario refused alone is that run's row)."""
+    from cnpc.scenario import load_scenario
+
+    first: CnpcError | None = None
+    for job in jobs:
+        try:
+            load_scenario(job["scenario"], job.get("set", []))
+            return
+        except CnpcError as exc:
+            first = first or exc
+    if first is not None:
+        raise first
+
+
 def _experiment(jobs: list, kind: str, args: argparse.Namespace, console: Console) -> list:
     """Train what the jobs need, run them in a pool with a progress bar; the rows."""
     from cnpc.experiments import prepare, run_jobs
@@ -233,6 +250,7 @@ def _compare(args: argparse.Namespace, console: Console) -> None:
     jobs = spec_jobs(args.spec) if args.spec else thesis_jobs()
     for job in jobs:
         job["set"] = [*job.get("set", []), *args.set]
+    _refuse_if_none_loads(jobs)
     rows = _experiment(jobs, "compare", args, console)
     cells = table_rows(rows)
     save(args.out, "compare", rows, markdown(COLUMNS, cells, "cnpc compare (MSE over k >= 1)"), {})
@@ -252,6 +270,7 @@ def _sweep(args: argparse.Namespace, console: Console) -> None:
             raise ScenarioError(f"--grid {text[:60]!r}: expected KEY=V1,V2,...")
         grid[key.strip()] = [v.strip() for v in values.split(",")]
     jobs = sweep_jobs(args.scenario, grid, args.set)
+    _refuse_if_none_loads(jobs)
     if len(jobs) > 10_000:
         raise ScenarioError(f"--grid: {len(jobs)} runs, more than 10000")
     rows = _experiment(jobs, "sweep", args, console)
@@ -311,10 +330,11 @@ def _prefetch(module: str) -> None:
 
 
 def _run(args: argparse.Namespace, console: Console) -> None:
+    scenario, out = _scenario_and_target(args)  # a bad scenario or folder is refused before JAX is imported
     from cnpc.pipeline import run
     from cnpc.tables import print_metrics, progress_bar
 
-    scenario, out = _scenario_and_target(args)
+    importlib.import_module("jax.numpy")  # imported at its first use (`cnpc._jax`): here, before the figures'
     _prefetch("cnpc.plots")  # after JAX's imports and the scenario's: the two threads import apart
     samples = scenario.reference().samples
     with progress_bar(console) as progress:
@@ -334,11 +354,11 @@ def _run(args: argparse.Namespace, console: Console) -> None:
 
 
 def _identify(args: argparse.Namespace, console: Console) -> None:
+    scenario, out = _scenario_and_target(args)
     from cnpc.output import save_identification
     from cnpc.pipeline import identify
     from cnpc.tables import identify_table, progress_bar
 
-    scenario, out = _scenario_and_target(args)
     settings = scenario.identifier
     with progress_bar(console) as progress:
         tasks = {
@@ -356,11 +376,11 @@ def _identify(args: argparse.Namespace, console: Console) -> None:
 
 
 def _plan(args: argparse.Namespace, console: Console) -> None:
+    scenario, out = _scenario_and_target(args)
     from cnpc.output import save_plan
     from cnpc.pipeline import plan_scenario
     from cnpc.tables import detours_table
 
-    scenario, out = _scenario_and_target(args)
     planned = plan_scenario(scenario)
     save_plan(planned, scenario.obstacle_shapes(), out, scenario.resolved())
     rows = [d.to_dict() for d in planned.detours]

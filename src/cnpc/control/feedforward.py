@@ -44,7 +44,6 @@ from pathlib import Path
 from typing import Any, Literal, NamedTuple
 
 import numpy as np
-from jax.flatten_util import ravel_pytree
 from pydantic import Field
 
 from cnpc import programs
@@ -112,6 +111,13 @@ class Feedforward(NamedTuple):
     params: MlpParams
     in_mean: jnp.ndarray  # (8,)
     in_std: jnp.ndarray  # (8,)
+
+
+def _ravel_pytree(params: Any) -> tuple:
+    """``jax.flatten_util.ravel_pytree(params)``: the weights as one vector, and the map back."""
+    from jax.flatten_util import ravel_pytree
+
+    return ravel_pytree(params)
 
 
 def inputs(ff: Feedforward, q_next: Any, q: Any, tau_prev: Any) -> jnp.ndarray:
@@ -249,7 +255,7 @@ honoured within a few iterations even on a long reference (one XLA call cannot b
 
 def _ravel(ff0: Feedforward) -> tuple[jnp.ndarray, Any]:
     """``ff0``'s weights as one vector and the map back to a network (`jax.flatten_util.ravel_pytree`)."""
-    flat, unravel = ravel_pytree(ff0.params)
+    flat, unravel = _ravel_pytree(ff0.params)
     return flat, lambda x: ff0._replace(params=unravel(x))
 
 
@@ -383,7 +389,7 @@ def online_update(predictor, pparams, s, ff: Feedforward, window: tuple, scale, 
     at 10⁻³ and within 130 at 10⁻⁵).
     """
     qr_prev, qr, qr_next, tau_prev, tau_id, weight = window
-    flat, unravel = ravel_pytree(ff.params)
+    flat, unravel = _ravel_pytree(ff.params)
 
     def residual(x):
         f = ff._replace(params=unravel(x))
@@ -407,7 +413,7 @@ def thesis_update(predictor, pparams, s, ff: Feedforward, history: tuple, pose, 
     thesis takes it (`online_update` normalises its own).
     """
     q2, q1, tau2, tau1, qr1, qr, ref2, ref1 = history
-    flat, unravel = ravel_pytree(ff.params)
+    flat, unravel = _ravel_pytree(ff.params)
 
     def error(x):
         f = ff._replace(params=unravel(x))

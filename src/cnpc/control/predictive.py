@@ -94,7 +94,10 @@ from cnpc.control.track import Track
 from cnpc.geometry import mean_speeds
 from cnpc.robot import wheel_speeds
 
-sg = jax.lax.stop_gradient
+
+def sg(x: Any) -> Any:
+    """``jax.lax.stop_gradient``: ``x``'s value, no derivative."""
+    return jax.lax.stop_gradient(x)
 
 
 class State(NamedTuple):
