@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import atexit
+import gc
 import importlib
 import multiprocessing
 import multiprocessing.util
@@ -325,8 +326,21 @@ def _prefetch(module: str) -> None:
     ``cnpc run`` draws its figures after the run, and the run waits mostly on XLA (loading the compiled
     loop and running it), which releases the interpreter: matplotlib's import (0.3–0.4 s) overlaps it
     there instead of following it.  A failed import here is the main thread's to report, importing again.
+
+    The interpreter's cyclic collector is off while it imports: JAX runs XLA's own collection from the
+    collector's callbacks, and one run in this thread, while the main thread was putting the identifier's
+    weights on the device, deadlocked both (an interrupt test's ``cnpc run`` hung, each thread waiting in
+    XLA).  Objects are still freed by their reference counts meanwhile.
     """
-    threading.Thread(target=importlib.import_module, args=(module,), daemon=True, name=f"import {module}").start()
+
+    def load() -> None:
+        gc.disable()
+        try:
+            importlib.import_module(module)
+        finally:
+            gc.enable()
+
+    threading.Thread(target=load, daemon=True, name=f"import {module}").start()
 
 
 def _run(args: argparse.Namespace, console: Console) -> None:
