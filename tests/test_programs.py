@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 from typing import NamedTuple
 
@@ -52,6 +55,19 @@ def test_an_entry_is_written_once_read_back_and_rebuilt_when_damaged(on_disk, tm
     programs.compiled("pair v2", _build(calls), args, tmp_path)  # another description, another entry
     programs.compiled("pair v1", _build(calls), (Pair(jnp.arange(4.0), jnp.ones(2)), jnp.asarray(2.0)), tmp_path)
     assert len(calls) == 4 and len(list(tmp_path.iterdir())) == 3  # and other shapes too
+
+
+def test_the_commands_cache_settings_wait_for_jaxs_first_use(tmp_path):
+    """``use_compilation_cache(when_imported=True)`` (the command's) imports no JAX, and its settings are in
+    place at cnpc's first use of JAX, before anything is compiled."""
+    script = (
+        "import sys\nfrom cnpc._jax import jnp, use_compilation_cache\n"
+        "use_compilation_cache(when_imported=True)\nprint('jax' in sys.modules)\n"
+        "jnp.zeros(1)\nimport jax\nprint(jax.config.jax_compilation_cache_dir)\n"
+    )
+    env = {**os.environ, "CNPC_CACHE_DIR": str(tmp_path)}
+    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=120)
+    assert done.stdout.split() == ["False", str(tmp_path / "xla-lru")], done.stdout + done.stderr
 
 
 @pytest.mark.parametrize("disk", ["1", "0"])
@@ -175,10 +191,7 @@ def test_a_warm_run_compiles_no_program_but_the_exported_ones(default_identifier
     # ``jnp.zeros``, are eager programs compiled per shape (fourteen of them in a warm default run, 15-40 ms
     # each here).  A second process of the same run loads its exported programs (``jit(call)``) and compiles
     # nothing else.
-    import os
     import re
-    import subprocess
-    import sys
 
     def run(out, **env):
         args = [sys.executable, "-m", "cnpc", "run", "--set", "simulation.samples=20", "--out", str(out)]

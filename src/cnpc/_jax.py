@@ -17,7 +17,9 @@ JAX's persistent compilation cache is switched on where it is asked for: by
 the ``cnpc`` command (`use_compilation_cache`, and in its pool and Ray
 workers), or by an API user calling ``cnpc.use_compilation_cache()``.
 
-Modules import ``jax`` and ``jnp`` from here instead of from JAX directly.
+Modules import ``jax`` and ``jnp`` from here instead of from JAX directly:
+stand-ins that import JAX at their first attribute, so that loading and
+checking a scenario imports none of it (`_Deferred`).
 
 `maximum`, `minimum` and `clip` are JAX's, differentiated by JAX's own rule
 written with selects: XLA's CPU backend does not fuse the division of JAX's
@@ -334,7 +336,7 @@ def on_device(value: Any, dtype: Any = None) -> Any:
 _COMPILATION_CACHE = "CNPC_COMPILATION_CACHE"
 
 
-def use_compilation_cache() -> None:
+def use_compilation_cache(*, when_imported: bool = False) -> None:
     """Keep JAX's compiled programs on disk beside the identifiers (``xla-lru/``), for this process and the
     worker processes it starts.
 
@@ -342,6 +344,12 @@ def use_compilation_cache() -> None:
     feedforward training (measured: a 100-sample run from 9.8 s to 4.5 s).  ``CNPC_JAX_CACHE=0`` keeps
     them in memory only.  The ``cnpc`` command calls this, and so does the test suite, in its session's
     own cache folder (its CLI subprocesses and the modules after the first reuse what one compiled).
+
+    Parameters
+    ----------
+    when_imported : bool
+        Leave JAX unimported: its settings are made at cnpc's first use of JAX (`_when_imported`; the
+        command's, so that a refusal imports no JAX).  By default JAX is imported and they are made now.
     """
     if os.environ.get("CNPC_JAX_CACHE", "1") == "0":
         return
@@ -355,7 +363,15 @@ def use_compilation_cache() -> None:
                # file lock round every read and write: without one, the workers of `cnpc compare` write and read
                # the same entry at once, and a half-written entry is read back.
                "jax_compilation_cache_max_size": 2 * 2**30}  # fmt: skip
-    _when_imported(lambda: [jax.config.update(name, value) for name, value in options.items()])
+
+    def settings() -> None:
+        for name, value in options.items():
+            jax.config.update(name, value)
+
+    if when_imported:
+        _when_imported(settings)
+    else:
+        settings()
 
 
 def inherit_compilation_cache() -> None:

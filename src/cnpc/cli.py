@@ -456,7 +456,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command not in ("show", "export"):  # those compute nothing with JAX
             from cnpc._jax import use_compilation_cache
 
-            use_compilation_cache()
+            use_compilation_cache(when_imported=True)  # a refusal before any computing imports no JAX
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             commands[args.command](args, console)
