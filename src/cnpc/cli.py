@@ -271,9 +271,9 @@ def _sweep(args: argparse.Namespace, console: Console) -> None:
             raise ScenarioError(f"--grid {text[:60]!r}: expected KEY=V1,V2,...")
         grid[key.strip()] = [v.strip() for v in values.split(",")]
     jobs = sweep_jobs(args.scenario, grid, args.set)
-    _refuse_if_none_loads(jobs)
-    if len(jobs) > 10_000:
+    if len(jobs) > 10_000:  # before loading their scenarios, which a grid this large would all do if they fail
         raise ScenarioError(f"--grid: {len(jobs)} runs, more than 10000")
+    _refuse_if_none_loads(jobs)
     rows = _experiment(jobs, "sweep", args, console)
     keys = list(grid)
     header, cells = sweep_cells(rows, keys)
