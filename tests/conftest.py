@@ -14,9 +14,30 @@ from hypothesis import settings
 # The tests call cnpc's internals (networks, optimisers, steps) directly, outside the public entry points
 # that switch JAX's 64-bit mode on for themselves (`cnpc._jax.float64`): the suite asks for it globally.
 # Its CLI subprocesses do not, and tests/test_x64.py checks that the public paths need no global setting.
-from cnpc._jax import use_float64
+from cnpc._jax import COMPILER_OPTIONS, use_float64
 
 use_float64()
+
+
+def _compile_everything_as_cnpc_does() -> None:
+    """Every program of the suite's processes compiled with cnpc's compile options, through ``XLA_FLAGS``.
+
+    cnpc gives its own programs XLA's elemental emitters (`cnpc._jax.COMPILER_OPTIONS`) and leaves a user's
+    programs alone.  The suite's other programs, the tests' own eager operations and jits (each eager
+    operation is a small program of its own), compiled with XLA's defaults, about 1.5 times as slowly: set
+    process-wide here, before JAX starts its backend (it reads the variable then), the workers, their CLI
+    subprocesses and the warm-up inherit it.  cnpc's programs are the same either way (docs/architecture.md,
+    *XLA's elemental emitters*).  A flag already in ``XLA_FLAGS`` is left as it is.
+    """
+    flags = os.environ.get("XLA_FLAGS", "")
+    for name, value in COMPILER_OPTIONS.items():
+        if f"--{name}=" not in flags:
+            flags = f"{flags} --{name}={str(value).lower()}".strip()
+    if flags:
+        os.environ["XLA_FLAGS"] = flags
+
+
+_compile_everything_as_cnpc_does()
 
 settings.register_profile("cnpc", derandomize=True, deadline=None, print_blob=True)
 settings.load_profile("cnpc")
