@@ -253,14 +253,14 @@ def save_identification(
 ) -> Path:
     """Write ``identifier.npz``, ``identify.json``, the resolved scenario and the plots of a training."""
     from cnpc.identify import predictions
-    from cnpc.plots import plot_identifier, plot_learning_curves
+    from cnpc.plots import plot_identifier, plot_learning_curves, save
 
     window = int(report.test["window"])
 
     def others(tmp: Path) -> None:
         ident.save(tmp / IDENTIFIER)
         plots = tmp / PLOTS
-        plot_learning_curves(report).figure.savefig(plots / "learning_curves.png", dpi=110)
+        save(plot_learning_curves(report).figure, plots / "learning_curves.png")
         for name, patterns in data.items():
             one_step, windows, _ = predictions(ident.form, ident.sample_time, ident.model, patterns, window)
             shown = slice(0, min(200, patterns.q.shape[0]))
@@ -268,7 +268,7 @@ def save_identification(
                 patterns.q_next[shown], one_step[shown], windows[: shown.stop - window + 1],
                 ident.sample_time, f"identifier ({ident.form} form) against the plant: {name} set",
             )  # fmt: skip
-            fig.savefig(plots / f"identifier_{name}.png", dpi=110)
+            save(fig, plots / f"identifier_{name}.png")
 
     summary = {IDENTIFY: strict_json(report.summary())}
     return _write_folder(directory, "identify", scenario, "identifier", summary, others)
@@ -291,9 +291,9 @@ def save_plan(
     plan: PlanResult, obstacles: tuple[Obstacle, ...], directory: str | Path, scenario: dict[str, Any] | None = None
 ) -> Path:
     """Write ``plan.json``, the resolved scenario and ``plots/plan.png`` of a plan (``cnpc plan``)."""
-    from cnpc.plots import plot_plan
+    from cnpc.plots import plot_plan, save
 
     def others(tmp: Path) -> None:
-        plot_plan(plan, obstacles).figure.savefig(tmp / PLOTS / "plan.png", dpi=110)
+        save(plot_plan(plan, obstacles).figure, tmp / PLOTS / "plan.png")
 
     return _write_folder(directory, "plan", scenario, "plan", {PLAN: strict_json(plan_summary(plan))}, others)

@@ -282,9 +282,9 @@ def export_boebot(
     title = f"{scenario.name}: PULSOUT duration arguments"
 
     def draw(servo: ServoTable, path: Path) -> None:
-        from cnpc.plots import plot_servo_table  # matplotlib only when a figure is drawn
+        from cnpc.plots import plot_servo_table, save  # matplotlib only when a figure is drawn
 
-        plot_servo_table(servo, title=title).figure.savefig(path, dpi=110, format="png")
+        save(plot_servo_table(servo, title=title).figure, path)
 
     return write_export(speeds, scenario.simulation.sample_time, scenario.robot.wheel_radius, scenario.name,
                         target, draw, curve, reverse)  # fmt: skip

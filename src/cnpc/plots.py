@@ -52,6 +52,15 @@ def _figure(figsize: tuple[float, float]) -> Figure:
     return fig
 
 
+def save(fig: Figure, path: str | Path) -> None:
+    """Write ``fig`` to ``path`` as a PNG at 110 dpi: every figure cnpc writes goes through here.
+
+    zlib's fastest level (1) instead of Pillow's default (6): the five figures of a predictive run took
+    0.43 s to save against 0.58 s, 15 % more bytes (docs/architecture.md, *Start-up*).
+    """
+    fig.savefig(path, dpi=110, format="png", pil_kwargs={"compress_level": 1})
+
+
 def _axes(ax: Axes | None, figsize: tuple[float, float] = (6.0, 4.0)) -> Axes:
     return _figure(figsize).subplots() if ax is None else ax
 
@@ -282,7 +291,7 @@ def plot_run(result: Record, directory: str | Path | None = None) -> dict[str, F
         out = Path(directory)
         out.mkdir(parents=True, exist_ok=True)
         for name, fig in figures.items():
-            fig.savefig(out / f"{name}.png", dpi=110)
+            save(fig, out / f"{name}.png")
     return figures
 
 
@@ -301,7 +310,7 @@ def plot_sweep(x_label: str, series: dict[str, tuple[list[float], list[float], l
     if len(series) > 1:
         mse_ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save(fig, path)
     return fig
 
 
@@ -338,7 +347,7 @@ def plot_distributions(figures: dict[str, tuple[np.ndarray, bool]], title: str, 
     for ax in axes[len(figures) :]:
         ax.set_visible(False)
     fig.suptitle(f"{title}: median (solid), p5 and p95 (dotted)")
-    fig.savefig(path, dpi=110)
+    save(fig, path)
     return fig
 
 
@@ -354,5 +363,5 @@ def plot_batch_paths(
         ax.plot(xy[:, 0], xy[:, 1], label=label)
         ax.plot(*xy[0], "o", color=ax.lines[-1].get_color())
     _plane(ax, title)
-    ax.figure.savefig(path, dpi=110)
+    save(ax.figure, path)
     return ax.figure
