@@ -16,7 +16,7 @@ default scenario with a cached identifier ≤ 5 s.  Issue 16: the step under the
 servos' wheel-speed limit (``test_controller_step[...-limited]``) beside the
 free one, in the same run, for the constraint's cost as a ratio.  Issue 18:
 ``test_closed_loop`` times a whole 100-sample loop, compiled (one ``lax.scan``)
-and written out (Python), in the same run.
+and written out (Python), in the same run; ``test_plot_run`` the five figures of a run.
 """
 
 from __future__ import annotations
@@ -171,6 +171,18 @@ def test_cli_run_end_to_end(benchmark, tmp_path):
         )
 
     benchmark.pedantic(cli, rounds=3, iterations=1, warmup_rounds=1)
+
+
+def test_plot_run(benchmark, tmp_path):
+    """The five figures ``cnpc run`` writes for the default scenario (`plots.plot_run` into a folder).
+
+    What a run's plots cost a user beside the loop: drawing, and the PNGs at zlib level 1 (`plots.save`).
+    """
+    from cnpc.plots import plot_run
+
+    result = cnpc.run({})
+    figures = benchmark(lambda: plot_run(result, tmp_path / "plots"))
+    assert sorted(figures) == ["errors", "path", "speeds", "torques", "tuning"]
 
 
 @pytest.fixture(scope="module")
