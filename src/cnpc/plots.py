@@ -55,8 +55,8 @@ def _figure(figsize: tuple[float, float]) -> Figure:
 def save(fig: Figure, path: str | Path) -> None:
     """Write ``fig`` to ``path`` as a PNG at 110 dpi: every figure cnpc writes goes through here.
 
-    zlib's fastest level (1) instead of Pillow's default (6): the five figures of a predictive run took
-    0.43 s to save against 0.58 s, 15 % more bytes (docs/architecture.md, *Start-up*).
+    zlib's fastest level (1) instead of Pillow's default (6): `plot_run` of a predictive run's five figures
+    took 0.78 s against 0.82 s, for 15 % more bytes (docs/architecture.md, *Start-up*).
     """
     fig.savefig(path, dpi=110, format="png", pil_kwargs={"compress_level": 1})
 
