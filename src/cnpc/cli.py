@@ -348,8 +348,8 @@ def _run(args: argparse.Namespace, console: Console) -> None:
     from cnpc.pipeline import run
     from cnpc.tables import print_metrics, progress_bar
 
-    importlib.import_module("jax.numpy")  # imported at its first use (`cnpc._jax`): here, before the figures'
-    _prefetch("cnpc.plots")  # after JAX's imports and the scenario's: the two threads import apart
+    importlib.import_module("jax.numpy")  # JAX is imported at its first use (`cnpc._jax`): here, so that
+    _prefetch("cnpc.plots")  # matplotlib's import in its thread comes after JAX's and the scenario's, not beside
     samples = scenario.reference().samples
     with progress_bar(console) as progress:
         task = progress.add_task(f"{scenario.name}: simulating", total=samples)
