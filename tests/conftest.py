@@ -119,6 +119,45 @@ def _warm_the_default_run() -> Callable[[], None]:
     return stop
 
 
+_NO_DEFAULT_IDENTIFIER = (
+    "test_architecture.py", "test_error_walk.py", "test_lint.py", "test_metrics.py", "test_robot.py",
+    "test_scenario.py", "test_trajectory.py",
+)  # fmt: skip
+"""Light modules that never need the default scenario's identifier."""
+_OWN_IDENTIFIERS = "test_identify.py"
+"""The heavy module that trains identifiers of its own (about 80 s of CPU here) and never the default one."""
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Under pytest-xdist, each worker's first tests are ones that need no default identifier.
+
+    The warm-up (`_warm_the_default_run`) trains the default identifier in its first 17-20 s; a test that
+    needs it meanwhile waits.  In the order of collection both workers' first batches held such a test
+    (the batch runner's neural methodology, the planner's report), and each waited 18-20 s on an idle
+    core.  pytest-xdist hands each worker a first batch of ``len(items) // workers // 4`` consecutive
+    tests: each batch here begins with a share of `_OWN_IDENTIFIERS`' tests, in file order (its module
+    fixture stays with one worker), and is filled with `_NO_DEFAULT_IDENTIFIER`'s.  Only the order
+    changes, and only in the workers (they must collect the same order); every test still runs.
+    """
+    workers = int(getattr(config, "workerinput", {}).get("workercount", 1))
+    if workers < 2:
+        return
+    own = [item for item in items if item.path.name == _OWN_IDENTIFIERS]
+    light = [item for item in items if item.path.name in _NO_DEFAULT_IDENTIFIER]
+    if not own:
+        return
+    batch = max(len(items) // workers // 4, 2)
+    share = -(-len(own) // workers)
+    front: list[pytest.Item] = []
+    for w in range(workers):
+        first = own[w * share : (w + 1) * share]
+        fill = max(0, batch - len(first))
+        front += first + light[:fill]
+        light = light[fill:]
+    chosen = {id(item) for item in front + light}
+    items[:] = front + light + [item for item in items if id(item) not in chosen]
+
+
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
     """``-n auto`` (pytest-xdist; the README's and CI's command): a worker a core, at most four (each holds a
     gigabyte or more).
