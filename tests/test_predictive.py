@@ -651,6 +651,23 @@ def test_the_feedforward_networks_leakage_is_sigma_modification(identifier, tmp_
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+def test_the_feedforward_networks_key_holds_what_its_training_reads_and_not_the_online_step(identifier):
+    """One reference's network is one cache entry for every methodology and on-line setting (pid leaks, the
+    others do not); each setting the off-line training reads (`FeedforwardSettings.offline`) names another."""
+
+    def key(kind="neural", **ff):
+        scenario, ctrl = _controller(identifier, kind, feedforward=ff)
+        return ctrl.feedforward_job(scenario.reference())[0]
+
+    base = key()
+    assert base == key("pid") == key("inverse-dynamics") == key(online_rate=0.05, online="thesis", leak=0.5)
+    offline = {"hidden": 8, "fit_iterations": 59, "indirect_iterations": 0, "seed": 1}
+    assert set(offline) == set(feedforward.FeedforwardSettings().offline())
+    assert len({base, *(key(**{name: value}) for name, value in offline.items())}) == 1 + len(offline)
+    scenario, ctrl = _controller(identifier, "neural", samples=21)  # and the reference
+    assert ctrl.feedforward_job(scenario.reference())[0] != base
+
+
 def test_the_pid_leaks_by_default_and_a_partial_feedforward_table_keeps_it():
     """pid's feedforward leaks at PID_LEAK unless its table names ``leak``; the other methodologies do not leak."""
     from cnpc.control.adaptive import PID_LEAK

@@ -395,7 +395,8 @@ class PredictiveController:
         """The feedforward network ``reference`` needs: its key and the (pure) training that makes it.
 
         The key changes with anything that changes the training's result (the predictor's weights, the
-        reference, the robot, Ts and the ``[controller.feedforward]`` settings): the pipeline's preparation
+        reference, the robot, Ts and the off-line ``[controller.feedforward]`` settings, `offline`; not
+        the on-line step's, which the training never reads): the pipeline's preparation
         (`cnpc.pipeline.prepare_feedforward`) caches the network on disk under it and hands it to `prepare`.
         """
         predictor, pparams = make_predictor(self.settings.predictor, self.identifier, self.robot, self.sample_time)
@@ -410,7 +411,7 @@ class PredictiveController:
         details = {
             "robot": self.robot.model_dump(mode="json"),
             "ts": self.sample_time,
-            "settings": self.settings.feedforward.model_dump(mode="json"),
+            "settings": self.settings.feedforward.offline(),
             "corners": list(reference.corners),
         }
         return ffw.cache_key(predictor, pparams, (reference.pose, reference.v, reference.w, scale), details), train

@@ -104,6 +104,15 @@ class FeedforwardSettings(Settings):
     leak: float = Field(0.0, ge=0, le=1)
     seed: int = Field(0, ge=0, le=2**31 - 2)
 
+    def offline(self) -> dict[str, int]:
+        """The settings `train_feedforward` reads: the network's size, seed and the two stages' iterations.
+
+        The on-line step's ``online_rate``, ``online`` and ``leak`` change nothing of the off-line
+        network, so a network's cache key (`cache_key`) leaves them out: ``pid`` (leak 0.003) and
+        ``neural`` on one reference, or a sweep of the on-line rate, share one trained network.
+        """
+        return {name: getattr(self, name) for name in ("hidden", "fit_iterations", "indirect_iterations", "seed")}
+
 
 class Feedforward(NamedTuple):
     """The network and its fixed input normalisation (a pytree)."""
