@@ -395,8 +395,7 @@ class PredictiveController:
         """The feedforward network ``reference`` needs: its key and the (pure) training that makes it.
 
         The key changes with anything that changes the training's result (the predictor's weights, the
-        reference, the robot, Ts and the off-line ``[controller.feedforward]`` settings, `offline`; not
-        the on-line step's, which the training never reads): the pipeline's preparation
+        reference, the robot, Ts, the off-line settings `FeedforwardSettings.offline`): the pipeline's preparation
         (`cnpc.pipeline.prepare_feedforward`) caches the network on disk under it and hands it to `prepare`.
         """
         predictor, pparams = make_predictor(self.settings.predictor, self.identifier, self.robot, self.sample_time)

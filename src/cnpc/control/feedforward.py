@@ -24,15 +24,15 @@ the reference's inverse-dynamics torques ``B⁻¹ M [Δv_r, Δw_r]/Ts``
 (3.48, 3.62, 3.63), fitted first (stage 1, through its own fed-back
 recursion: a fit with the true previous torques as inputs leaves the
 recursion free to run away, measured on the square: E = 6·10⁴ against 0.1
-of the fit), and is then
-refined on E (stage 2); both stages are Levenberg–Marquardt on the weights
-(the thesis uses the delta rule; LM reaches its minimum in tens of
-iterations instead of thousands of epochs; the arrays padded, with weight 0, to
-a multiple of `BUCKET` samples, so references of similar lengths share one
-compiled training).  On-line (5.25–5.28), one
-gradient step on the current sample's term of E follows every sample, with
-rate ``online_rate`` (``online = "reference"``), or the thesis's step on the
-error between the measured and the identified pose (``online = "thesis"``).
+of the fit), and is then refined on E (stage 2); both stages are
+Levenberg–Marquardt on the weights (the thesis uses the delta rule; LM
+reaches its minimum in tens of iterations instead of thousands of epochs;
+the arrays padded, with weight 0, to a multiple of `BUCKET` samples, so
+references of similar lengths share one compiled training).  On-line
+(5.25–5.28), one gradient step on the current sample's term of E follows
+every sample, with rate ``online_rate`` (``online = "reference"``), or the
+thesis's step on the error between the measured and the identified pose
+(``online = "thesis"``); neither is part of the off-line training.
 """
 
 from __future__ import annotations
@@ -75,23 +75,18 @@ class FeedforwardSettings(Settings):
         η of the on-line step (5.25–5.28), one step a sample, in [0, 2)
         (0.01; 0 freezes the network).
     online : {"reference", "thesis"}
-        What the on-line step learns from.  ``"reference"`` (the working
-        default, `online_update`): the current sample's term of E along the
-        reference, a normalised step.  ``"thesis"`` (`thesis_update`): the
-        error between the measured pose q(k) and the identifier's q_m(k)
-        for the torques applied, a plain gradient step, as §5.3.1 says the
-        weights are updated after each sample "to minimise the error between
-        q and q_m" with the chain of (5.20, 5.28).
+        What the on-line step learns from.  ``"reference"`` (the working default, `online_update`): the current
+        sample's term of E along the reference, a normalised step.  ``"thesis"`` (`thesis_update`): the error
+        between the measured pose q(k) and the identifier's q_m(k) for the torques applied, a plain gradient
+        step, as §5.3.1 says the weights are updated after each sample "to minimise the error between q and q_m"
+        with the chain of (5.20, 5.28).
     leak : float
-        σ of the ``"reference"`` step's leakage (σ-modification): after each
-        on-line step the weights move this fraction of the way back to the
-        off-line ones, ``w ← w + σ (w₀ − w)`` (0: none, the default; in
-        [0, 1]).  ``pid`` defaults to 0.003 (a time constant of 333 samples):
-        without it its on-line network, whose previous output is one of its
-        inputs, drifted over a long run, its torque at one point of the
-        lemniscate moving by 0.09 N m over 15 laps, and the robot then left the
-        path (docs/thesis.md, D22a).  ``neural`` and ``inverse-dynamics`` hold
-        their soaks without it.  The ``"thesis"`` step is left as written.
+        σ of the ``"reference"`` step's leakage (σ-modification): after each on-line step the weights move this
+        fraction of the way back to the off-line ones, ``w ← w + σ (w₀ − w)`` (0: none, the default; in [0, 1]).
+        ``pid`` defaults to 0.003 (a time constant of 333 samples): without it its on-line network, whose
+        previous output is one of its inputs, drifted over a long run, its torque at one point of the lemniscate
+        moving by 0.09 N m over 15 laps, and the robot then left the path (docs/thesis.md, D22a).  ``neural``
+        and ``inverse-dynamics`` hold their soaks without it.  The ``"thesis"`` step is left as written.
     seed : int
         Seed of the initial weights.
     """
@@ -105,12 +100,7 @@ class FeedforwardSettings(Settings):
     seed: int = Field(0, ge=0, le=2**31 - 2)
 
     def offline(self) -> dict[str, int]:
-        """The settings `train_feedforward` reads: the network's size, seed and the two stages' iterations.
-
-        The on-line step's ``online_rate``, ``online`` and ``leak`` change nothing of the off-line
-        network, so a network's cache key (`cache_key`) leaves them out: ``pid`` (leak 0.003) and
-        ``neural`` on one reference, or a sweep of the on-line rate, share one trained network.
-        """
+        """What `train_feedforward` reads, a network's cache key's: not the on-line step's rate, rule or leak."""
         return {name: getattr(self, name) for name in ("hidden", "fit_iterations", "indirect_iterations", "seed")}
 
 
