@@ -135,17 +135,18 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     needs it meanwhile waits.  In the order of collection both workers' first batches held such a test
     (the batch runner's neural methodology, the planner's report), and each waited 18-20 s on an idle
     core.  pytest-xdist hands each worker a first batch of ``len(items) // workers // 4`` consecutive
-    tests: each batch here begins with a share of `_OWN_IDENTIFIERS`' tests, in file order (its module
-    fixture stays with one worker), and is filled with `_NO_DEFAULT_IDENTIFIER`'s.  Only the order
+    tests: each batch here begins with a share of `_OWN_IDENTIFIERS`' tests, in file order (with today's
+    counts every test of its module fixture ``trained`` falls in the first share, so one worker trains it),
+    and is filled with `_NO_DEFAULT_IDENTIFIER`'s.  Only the order
     changes, and only in the workers (they must collect the same order); every test still runs.
     """
     workers = int(getattr(config, "workerinput", {}).get("workercount", 1))
     if workers < 2:
         return
     own = [item for item in items if item.path.name == _OWN_IDENTIFIERS]
-    light = [item for item in items if item.path.name in _NO_DEFAULT_IDENTIFIER]
     if not own:
         return
+    light = [item for item in items if item.path.name in _NO_DEFAULT_IDENTIFIER]
     batch = max(len(items) // workers // 4, 2)
     share = -(-len(own) // workers)
     front: list[pytest.Item] = []
